@@ -1,0 +1,360 @@
+"""Benchmark of one whole simulation step of nav_core (not a test).
+
+One step = neighbour search (cKDTree + Verlet skin cache) + field (Phi and gradients, twice: real
+and complex step) + control law + integration + event detection, i.e. ``Simulation.step()``.
+
+Worlds are built at constant density (about ``--neighbours`` others within R_s on average), so the
+work per agent should stay constant and the per-step time should grow linearly with N.  Next to the
+cKDTree engine, a naive engine (same maths, neighbour search by a dense all-pairs distance matrix,
+O(N^2), recomputed every step) is timed at small N.
+
+    python bench/step_bench.py [--quick] [--json OUT]
+
+--quick stops at N = 10k.  Runs single-threaded (the targets are "on one core").
+Targets: <= 2 us per agent-step at N = 10k; t(100k) / t(10k) <= 12 (near-linear scaling).
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+             "VECLIB_MAXIMUM_THREADS", "BLIS_NUM_THREADS"):
+    os.environ[_var] = "1"   # before numpy is imported
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from nav_core.engine import Simulation
+from nav_core.params import MotionLimits, NFParams, StepConfig
+from nav_core.state import Mode, Profile, World, make_rows
+
+# --------------------------------------------------------------------------- world parameters
+RADIUS = 0.5            # r_i
+SENSING_RADIUS = 3.0    # R_s
+DESIRED_SPEED = 1.0     # u_d
+DT = 0.05
+ARRIVAL_RADIUS = 0.5    # d_i
+MARGIN = 0.2            # minimum initial gap beyond r_i + r_j
+ROUND_STEPS = 40        # steps per fresh world (warm-up + timed): bounds the distance flown
+SEED = 20240607
+
+FULL_NS = (100, 1_000, 10_000, 100_000)
+QUICK_NS = (100, 1_000, 10_000)
+NAIVE_NS = (100, 1_000, 5_000)
+
+TARGET_US_AT_10K = 2.0
+TARGET_RATIO_100K_10K = 12.0
+
+
+@dataclass
+class Scenario:
+    world: World
+    config: StepConfig
+    workspace_radius: float
+
+
+def disc_radius_for(n: int, neighbours: float) -> float:
+    """Disc radius giving ``neighbours`` others within R_s on average: density = k / (pi R_s^2)."""
+    density = neighbours / (math.pi * SENSING_RADIUS**2)
+    return math.sqrt(n / (math.pi * density))
+
+
+def jitter_grid(n: int, radius: float, spacing: float, min_distance: float,
+                rng: np.random.Generator) -> np.ndarray:
+    """n points in the disc |q| <= radius with pairwise distance > min_distance.
+
+    A square grid of the given spacing, each node jittered by at most (spacing - min_distance) / 2
+    per axis, so two nodes are never closer than min_distance; n of the nodes inside the disc are
+    picked at random.
+    """
+    amplitude = 0.5 * (spacing - min_distance) * 0.999
+    if amplitude <= 0:
+        raise ValueError("spacing must exceed min_distance")
+    half = int(math.ceil(radius / spacing)) + 1
+    axis = spacing * np.arange(-half, half + 1)
+    gx, gy = np.meshgrid(axis, axis)
+    nodes = np.column_stack([gx.ravel(), gy.ravel()])
+    nodes = nodes + rng.uniform(-amplitude, amplitude, size=nodes.shape)
+    nodes = nodes[np.hypot(nodes[:, 0], nodes[:, 1]) <= radius]
+    if nodes.shape[0] < n:
+        raise ValueError(f"only {nodes.shape[0]} grid nodes for {n} points")
+    return nodes[rng.choice(nodes.shape[0], size=n, replace=False)]
+
+
+def random_targets(start: np.ndarray, radius: float, min_distance: float, rng: np.random.Generator) -> np.ndarray:
+    """Uniform targets in the disc |q| <= radius, each at least min_distance from its start."""
+    n = start.shape[0]
+    target = np.empty_like(start)
+    todo = np.arange(n)
+    for _ in range(1000):
+        if todo.size == 0:
+            break
+        rho = radius * np.sqrt(rng.uniform(size=todo.size))
+        angle = rng.uniform(0.0, 2.0 * math.pi, size=todo.size)
+        target[todo] = np.column_stack([rho * np.cos(angle), rho * np.sin(angle)])
+        gap = np.hypot(*(target[todo] - start[todo]).T)
+        todo = todo[gap < min_distance]
+    if todo.size:
+        raise RuntimeError("could not place targets far enough from their starts")
+    return target
+
+
+def build_scenario(n: int, *, neighbours: float = 10.0, mixed_priority: bool = False,
+                   seed: int = SEED) -> Scenario:
+    """Constant-density world of n aircraft (profile AIRCRAFT, class 1 or a mix of 1..3)."""
+    rng = np.random.default_rng([seed, n])
+    R_w = disc_radius_for(n, neighbours)
+    inner = R_w - RADIUS - MARGIN                      # nobody starts touching the boundary
+    density = n / (math.pi * inner**2)                 # grid nodes available in the inner disc
+    spacing = 0.95 / math.sqrt(density)                # ~10% spare nodes to pick from
+    min_distance = 2.0 * RADIUS + MARGIN
+    position = jitter_grid(n, inner, spacing, min_distance, rng)
+    # nobody can arrive while a world is in use: |u| <= speed_cap_factor * u_d over ROUND_STEPS
+    limits = MotionLimits()
+    flown = limits.speed_cap_factor * DESIRED_SPEED * ROUND_STEPS * DT
+    target = random_targets(position, inner, ARRIVAL_RADIUS + flown + 1.0, rng)
+    heading = np.arctan2(target[:, 1] - position[:, 1], target[:, 0] - position[:, 0])
+    priority = rng.integers(1, 4, size=n) if mixed_priority else 1
+    world = make_rows(n, callsign=np.array([f"AC{i:06d}" for i in range(n)], dtype=object),
+                      position=position, heading=heading, radius=RADIUS, priority=priority, mode=Mode.NORMAL,
+                      target=target, desired_speed=DESIRED_SPEED, arrival_radius=ARRIVAL_RADIUS,
+                      profile=Profile.AIRCRAFT, exit_on_arrival=False)
+    eps = 2.0 * ARRIVAL_RADIUS / R_w**2                # eps R_w^2 / (2 d) <= 1
+    params = NFParams(workspace_radius=R_w, sensing_radius=SENSING_RADIUS, eps=eps)
+    return Scenario(world=world, config=StepConfig(params=params, limits=limits, dt=DT), workspace_radius=R_w)
+
+
+def check_separation(position: np.ndarray, min_distance: float) -> None:
+    close = cKDTree(position).query_pairs(min_distance, output_type="ndarray")
+    if close.size:
+        raise AssertionError(f"{close.shape[0]} initial pairs closer than {min_distance}")
+
+
+# --------------------------------------------------------------------------- naive neighbours
+class AllPairsNeighbours:
+    """Drop-in for NeighbourCache: every step, all pairs from a dense distance matrix, O(N^2).
+
+    ``pairs(position, cutoff)`` returns the undirected pairs (i < j) with |q_i - q_j| <= cutoff as
+    int64 arrays (no skin, no reuse).  The matrix is formed in row blocks (each block against all
+    later rows, i.e. the upper triangle) only to bound the memory; the work is still N^2 / 2.
+    """
+
+    def __init__(self, block_elements: int = 4_000_000) -> None:
+        self.block_elements = block_elements
+        self.builds = 0
+        self.uses = 0
+
+    def invalidate(self) -> None:
+        pass
+
+    def pairs(self, position: np.ndarray, sensing_radius: float) -> tuple[np.ndarray, np.ndarray]:
+        n = position.shape[0]
+        cutoff2 = sensing_radius * sensing_radius
+        x, y = position[:, 0], position[:, 1]
+        block = max(1, self.block_elements // max(n, 1))
+        found_i, found_j = [], []
+        for start in range(0, n, block):
+            stop = min(n, start + block)
+            dx = x[start:stop, None] - x[None, start:]
+            dy = y[start:stop, None] - y[None, start:]
+            d2 = dx * dx + dy * dy
+            # keep j > i only: column c of this block is row start + c
+            d2[np.tri(stop - start, n - start, 0, dtype=bool)] = np.inf
+            bi, bj = np.nonzero(d2 <= cutoff2)
+            found_i.append(bi + start)
+            found_j.append(bj + start)
+        self.builds += 1
+        self.uses += 1
+        if not found_i:
+            empty = np.zeros(0, dtype=np.int64)
+            return empty, empty.copy()
+        return np.concatenate(found_i).astype(np.int64), np.concatenate(found_j).astype(np.int64)
+
+
+# --------------------------------------------------------------------------- timing
+def measure(scenario: Scenario, make_cache: Callable[[], object] | None, *, min_time: float, min_steps: int,
+            warmup: int, max_steps: int = 5000) -> dict:
+    """Median and mean wall time of Simulation.step() over fresh copies of the world.
+
+    Each copy runs ``warmup`` untimed steps then timed steps, ROUND_STEPS in all, so nobody gets
+    near its target; copies are used until both min_time and min_steps are reached.
+    """
+    n = scenario.world.size
+    times: list[float] = []
+    neighbours: list[float] = []
+    within: list[float] = []
+    builds = arrivals = 0
+    R_s2 = scenario.config.params.sensing_radius ** 2
+    while (len(times) < min_steps or sum(times) < min_time) and len(times) < max_steps:
+        cache = make_cache() if make_cache is not None else None
+        sim = Simulation(scenario.world.copy(), scenario.config, cache=cache)
+        for _ in range(warmup):
+            sim.step()
+        for _ in range(ROUND_STEPS - warmup):
+            start = time.perf_counter()
+            sim.step()
+            times.append(time.perf_counter() - start)
+            if len(times) >= min_steps and sum(times) >= min_time:
+                break
+        neighbours.append(sim.last_threat_pairs.size / n)
+        # others within R_s (any class), from the candidate pairs of the last step
+        i, j = sim.cache.pairs(sim.world.position, scenario.config.params.sensing_radius)
+        delta = sim.world.position[i] - sim.world.position[j]
+        within.append(2.0 * np.count_nonzero(np.einsum("ij,ij->i", delta, delta) < R_s2) / n)
+        builds += sim.cache.builds
+        arrivals += sum(1 for event in sim.events if event["type"] == "arrival")
+    steps = np.asarray(times)
+    median, mean = float(np.median(steps)), float(np.mean(steps))
+    return {
+        "n": n,
+        "us_per_agent_step": median / n * 1e6,
+        "us_per_agent_step_mean": mean / n * 1e6,
+        "step_ms": median * 1e3,
+        "step_ms_mean": mean * 1e3,
+        "step_ms_min": float(steps.min()) * 1e3,
+        "mean_neighbours": float(np.mean(neighbours)),
+        "mean_within_rs": float(np.mean(within)),
+        "steps_timed": int(steps.size),
+        "neighbour_builds": int(builds),
+        "arrivals": int(arrivals),
+        "workspace_radius": scenario.workspace_radius,
+    }
+
+
+def naive_agreement(scenario: Scenario, steps: int = 5) -> float:
+    """Max |position difference| between the tree and naive engines after a few steps."""
+    tree = Simulation(scenario.world.copy(), scenario.config)
+    naive = Simulation(scenario.world.copy(), scenario.config, cache=AllPairsNeighbours())
+    for _ in range(steps):
+        tree.step()
+        naive.step()
+    return float(np.max(np.abs(tree.world.position - naive.world.position)))
+
+
+def plan(n: int) -> dict:
+    """Warm-up and minimum timed steps: at least 0.5 s and 5 steps; few steps at large N."""
+    if n >= 50_000:
+        return {"min_time": 0.0, "min_steps": 5, "warmup": 2}
+    return {"min_time": 0.5, "min_steps": 5, "warmup": 3}
+
+
+def naive_plan(n: int) -> dict:
+    if n >= 2_000:
+        return {"min_time": 0.0, "min_steps": 5, "warmup": 1}
+    return {"min_time": 0.5, "min_steps": 5, "warmup": 2}
+
+
+# --------------------------------------------------------------------------- report
+def fmt_row(row: dict, extra: str = "") -> str:
+    return (f"{row['n']:>7d}  {row['us_per_agent_step']:>10.2f}  {row['us_per_agent_step_mean']:>10.2f}  "
+            f"{row['step_ms']:>10.2f}  {row['mean_neighbours']:>8.2f}  {row['mean_within_rs']:>8.2f}  "
+            f"{row['steps_timed']:>5d}  {row['neighbour_builds']:>6d}{extra}")
+
+
+HEADER = (f"{'n':>7}  {'us/ag-step':>10}  {'(mean)':>10}  {'step_ms':>10}  {'threats':>8}  {'in R_s':>8}  "
+          f"{'steps':>5}  {'builds':>6}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="stop at N = 10k")
+    parser.add_argument("--json", metavar="OUT", help="write the results as JSON")
+    parser.add_argument("--neighbours", type=float, default=10.0, help="mean others within R_s (density)")
+    parser.add_argument("--mixed-priority", action="store_true", help="classes 1..3 at random instead of all 1")
+    parser.add_argument("--no-naive", action="store_true", help="skip the all-pairs comparison")
+    args = parser.parse_args(argv)
+
+    ns = QUICK_NS if args.quick else FULL_NS
+    began = time.perf_counter()
+    print(f"nav_core step benchmark: r={RADIUS} R_s={SENSING_RADIUS} u_d={DESIRED_SPEED} dt={DT} d={ARRIVAL_RADIUS}, "
+          f"~{args.neighbours:g} others within R_s, {'classes 1..3' if args.mixed_priority else 'class 1'}, "
+          f"profile aircraft, single thread")
+    print(f"python {platform.python_version()}, numpy {np.__version__}, "
+          f"scipy {__import__('scipy').__version__}, {platform.machine()}")
+    print("us/ag-step = median step time / N; (mean) = mean step time / N (includes the Verlet rebuild steps); "
+          "threats = close threat pairs per agent; in R_s = others within R_s per agent; builds = neighbour "
+          "searches (tree builds, or all-pairs matrices)")
+
+    scenarios: dict[int, Scenario] = {}
+
+    def scenario(n: int) -> Scenario:
+        if n not in scenarios:
+            scenarios[n] = build_scenario(n, neighbours=args.neighbours, mixed_priority=args.mixed_priority)
+            check_separation(scenarios[n].world.position, 2.0 * RADIUS + MARGIN)
+        return scenarios[n]
+
+    print("\ncKDTree + Verlet cache (nav_core as is)")
+    print(HEADER)
+    rows = []
+    for n in ns:
+        row = measure(scenario(n), None, **plan(n))
+        rows.append(row)
+        print(fmt_row(row), flush=True)
+        if n != 10_000 and n != 1_000:
+            scenarios.pop(n, None)   # keep memory low; 1k and 10k are reused below
+
+    naive_rows = []
+    agreement = None
+    if not args.no_naive:
+        print("\nnaive all-pairs neighbours (dense distance matrix every step, same maths otherwise)")
+        print(HEADER + f"  {'tree_ms':>9}  {'naive/tree':>10}")
+        tree_by_n = {row["n"]: row for row in rows}
+        for n in NAIVE_NS:
+            row = measure(scenario(n), AllPairsNeighbours, **naive_plan(n))
+            tree = tree_by_n.get(n) or measure(scenario(n), None, **plan(n))
+            row["tree_step_ms"] = tree["step_ms"]
+            row["naive_over_tree"] = row["step_ms"] / tree["step_ms"]
+            naive_rows.append(row)
+            print(fmt_row(row, f"  {tree['step_ms']:>9.2f}  {row['naive_over_tree']:>10.2f}"), flush=True)
+        agreement = naive_agreement(scenario(NAIVE_NS[1]))
+        print(f"agreement: max |q_tree - q_naive| after 5 steps at N={NAIVE_NS[1]}: {agreement:.3g}")
+
+    by_n = {row["n"]: row for row in rows}
+    ratio = by_n[100_000]["step_ms"] / by_n[10_000]["step_ms"] if 100_000 in by_n and 10_000 in by_n else None
+    us_10k = by_n[10_000]["us_per_agent_step"] if 10_000 in by_n else None
+    targets = {
+        "us_per_agent_step_at_10k": {"target": TARGET_US_AT_10K, "measured": us_10k,
+                                     "met": None if us_10k is None else us_10k <= TARGET_US_AT_10K},
+        "ratio_100k_10k": {"target": TARGET_RATIO_100K_10K, "measured": ratio,
+                           "met": None if ratio is None else ratio <= TARGET_RATIO_100K_10K},
+    }
+    print("\ntargets")
+    if us_10k is not None:
+        print(f"  us per agent-step at N=10k: {us_10k:.2f}  (target <= {TARGET_US_AT_10K:g})  "
+              f"{'met' if targets['us_per_agent_step_at_10k']['met'] else 'NOT met'}")
+    if ratio is not None:
+        print(f"  t(100k)/t(10k) per step:    {ratio:.2f}  (target <= {TARGET_RATIO_100K_10K:g}, linear = 10)  "
+              f"{'met' if targets['ratio_100k_10k']['met'] else 'NOT met'}")
+    else:
+        print("  t(100k)/t(10k): not measured (--quick)")
+    if any(row["arrivals"] for row in rows + naive_rows):
+        print("  warning: some aircraft arrived during the timed window")
+    elapsed = time.perf_counter() - began
+    print(f"\ntotal benchmark time {elapsed:.1f} s")
+
+    if args.json:
+        result = {"rows": rows, "naive_rows": naive_rows, "ratio_100k_10k": ratio, "targets": targets,
+                  "naive_agreement_max_position_diff": agreement,
+                  "settings": {"radius": RADIUS, "sensing_radius": SENSING_RADIUS, "desired_speed": DESIRED_SPEED,
+                               "dt": DT, "arrival_radius": ARRIVAL_RADIUS, "neighbours": args.neighbours,
+                               "mixed_priority": args.mixed_priority, "quick": args.quick, "seed": SEED,
+                               "numpy": np.__version__, "python": platform.python_version()},
+                  "elapsed_s": elapsed}
+        with open(args.json, "w", encoding="utf-8") as out:
+            json.dump(result, out, indent=2)
+            out.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,355 @@
+"""Scenario files: the pydantic schema, YAML/JSON load and save, unit conversion, and the
+conversion of a validated scenario into a :class:`~nav_core.engine.Simulation`.
+
+Owns the only I/O in nav_core (reading and writing scenario files).  Every rejection names the
+field: ``aircraft[3].speed: must be >= 0`` and is raised as :class:`ScenarioError`, which carries
+the list of {field, message} problems for the API and a one-line text for the CLI.
+
+Units: ``atc`` lengths in nm, speeds in kt, headings in degrees clockwise from north, time in s;
+``unitless`` lengths and speeds plain numbers, headings in degrees counter-clockwise from +x.  Turn
+rates are in degrees per second in both.  Internally: length, length/s, radians counter-clockwise
+from +x.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .engine import ScheduledChange, Simulation
+from .params import MotionLimits, NFParams, StepConfig
+from .state import Mode, Profile, World, empty_world, make_rows
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+KNOTS_TO_NM_PER_S = 1.0 / 3600.0
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+ModeName = Literal["normal", "faulty", "emergency", "obstacle", "moving_obstacle"]
+MODE_BY_NAME = {"normal": Mode.NORMAL, "faulty": Mode.FAULTY, "emergency": Mode.EMERGENCY,
+                "obstacle": Mode.OBSTACLE, "moving_obstacle": Mode.MOVING_OBSTACLE}
+
+
+class ScenarioError(ValueError):
+    """A scenario (file or body) that does not validate; ``problems`` = [{field, message}]."""
+
+    def __init__(self, problems: list[dict[str, str]], source: str | None = None):
+        self.problems = problems
+        self.source = source
+        where = f"{source}: " if source else ""
+        super().__init__(where + "; ".join(f"{p['field']}: {p['message']}" for p in problems))
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class ControllerSpec(Strict):
+    k: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 4.0
+    coop_threshold: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.3
+    coop_max: NonNegative = 0.05
+    eps: Positive | None = None          # 1/length; None: 0.8 * 2 min(d_i) / R_w^2 (spec's rule)
+    eps_omega: Positive = 0.1
+    k_phi: Positive = 2.0
+
+
+class LimitsSpec(Strict):
+    speed_min: NonNegative | None = None     # aircraft profile (display speed units)
+    speed_max: Positive | None = None
+    turn_rate_max: Positive = 229.18         # deg/s (4 rad/s, the paper-like default)
+    speed_cap_factor: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 2.0
+
+    @model_validator(mode="after")
+    def _band(self) -> "LimitsSpec":
+        if self.speed_min is not None and self.speed_max is not None and self.speed_min > self.speed_max:
+            raise ValueError("speed_min must be <= speed_max")
+        return self
+
+
+class TargetSpec(Strict):
+    x: Finite
+    y: Finite
+    heading: Finite | None = None        # phi_di; default: the bearing from start to target
+
+
+class AircraftSpec(Strict):
+    callsign: Annotated[str, Field(min_length=1, max_length=16, pattern=r"^[A-Za-z0-9_\-]+$")]
+    x: Finite
+    y: Finite
+    heading: Finite = 0.0
+    speed: NonNegative                    # u_d (and the initial speed)
+    radius: Positive
+    priority: Annotated[int, Field(ge=0, le=1000)] = 1
+    mode: ModeName | None = None          # default: normal for class >= 1, emergency for class 0
+    target: TargetSpec | None = None
+    arrival_radius: Positive | None = None
+    on_arrival: Literal["hold", "exit"] = "hold"
+    profile: Literal["unicycle", "aircraft"] | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "AircraftSpec":
+        mode = self.mode or ("emergency" if self.priority == 0 else "normal")
+        if mode == "normal" and self.priority == 0:
+            raise ValueError("priority 0 needs a class-0 mode (emergency, faulty, obstacle, moving_obstacle)")
+        if mode != "normal" and self.priority != 0:
+            raise ValueError(f"mode {mode} is class 0: priority must be 0")
+        if mode in ("normal", "emergency"):
+            if self.target is None:
+                raise ValueError(f"target is required for mode {mode}")
+            if self.speed <= 0:
+                raise ValueError(f"speed must be > 0 for mode {mode}")
+        self.mode = mode
+        return self
+
+
+class EventSpec(Strict):
+    t: NonNegative
+    callsign: str
+    priority: Annotated[int, Field(ge=0, le=1000)] | None = None
+    mode: ModeName | None = None
+
+    @model_validator(mode="after")
+    def _something(self) -> "EventSpec":
+        if self.priority is None and self.mode is None:
+            raise ValueError("an event needs priority or mode")
+        return self
+
+
+class Scenario(Strict):
+    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_\-]+$")]
+    description: str = ""
+    units: Literal["atc", "unitless"] = "atc"
+    sector_radius: Positive              # R_w
+    sensing_range: Positive              # R_s
+    dt: Positive = 1.0
+    duration: Positive = 1800.0
+    profile: Literal["unicycle", "aircraft"] = "aircraft"
+    controller: ControllerSpec = Field(default_factory=ControllerSpec)
+    limits: LimitsSpec = Field(default_factory=LimitsSpec)
+    aircraft: list[AircraftSpec] = Field(default_factory=list)
+    events: list[EventSpec] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _geometry(self) -> "Scenario":
+        problems: list[tuple[str, str]] = []
+        R_w, R_s = self.sector_radius, self.sensing_range
+        if R_s >= R_w:
+            problems.append(("sensing_range", f"must be < sector_radius ({R_w:g})"))
+        if self.aircraft:
+            radius = np.array([a.radius for a in self.aircraft])
+            if R_s <= 2 * radius.max():
+                problems.append(("sensing_range", f"must be > 2 * max radius ({2 * radius.max():g})"))
+        seen: dict[str, int] = {}
+        for index, a in enumerate(self.aircraft):
+            if a.callsign in seen:
+                problems.append((f"aircraft[{index}].callsign", f"duplicate callsign {a.callsign!r} "
+                                 f"(also aircraft[{seen[a.callsign]}])"))
+            seen.setdefault(a.callsign, index)
+            if math.hypot(a.x, a.y) + a.radius >= R_w:
+                problems.append((f"aircraft[{index}]", f"{a.callsign} at ({a.x:g}, {a.y:g}) is outside the sector "
+                                 f"(|q| + radius must be < sector_radius {R_w:g})"))
+            if a.target is not None and math.hypot(a.target.x, a.target.y) + a.radius >= R_w:
+                problems.append((f"aircraft[{index}].target", f"target ({a.target.x:g}, {a.target.y:g}) of "
+                                 f"{a.callsign} is outside the sector"))
+        problems += [(f"aircraft[{i}]", message) for i, message in overlaps(self.aircraft)]
+        for index, event in enumerate(self.events):
+            if event.callsign not in seen:
+                problems.append((f"events[{index}].callsign", f"unknown callsign {event.callsign!r}"))
+        if problems:
+            raise ScenarioError([{"field": f, "message": m} for f, m in problems])
+        return self
+
+
+def overlaps(aircraft: list[AircraftSpec]) -> list[tuple[int, str]]:
+    """Pairs overlapping at t = 0 (|q_i - q_j| < r_i + r_j), found with a tree, not all pairs."""
+    if len(aircraft) < 2:
+        return []
+    from scipy.spatial import cKDTree
+
+    q = np.array([[a.x, a.y] for a in aircraft])
+    radius = np.array([a.radius for a in aircraft])
+    found = cKDTree(q).query_pairs(2 * radius.max(), output_type="ndarray")
+    out = []
+    for i, j in found[:20]:
+        d = float(np.hypot(*(q[i] - q[j])))
+        if d < radius[i] + radius[j]:
+            out.append((int(j), f"{aircraft[j].callsign} overlaps {aircraft[i].callsign} at t=0 "
+                        f"(distance {d:g} < {radius[i] + radius[j]:g})"))
+    return out
+
+
+# ---------------------------------------------------------------------------- errors and loading
+def _field_name(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "scenario"
+
+
+def problems_of(error: ValidationError) -> list[dict[str, str]]:
+    problems = []
+    for item in error.errors():
+        cause = item.get("ctx", {}).get("error")
+        if isinstance(cause, ScenarioError):
+            problems += cause.problems
+            continue
+        message = item["msg"].removeprefix("Value error, ")
+        if item["type"] == "extra_forbidden":
+            message = "unknown key"
+        problems.append({"field": _field_name(item["loc"]), "message": message})
+    return problems
+
+
+def parse_scenario(data: Any, source: str | None = None) -> Scenario:
+    """Validate a mapping (already parsed YAML/JSON) into a Scenario, or raise ScenarioError."""
+    if not isinstance(data, dict):
+        raise ScenarioError([{"field": "scenario", "message": "must be a mapping of keys to values"}], source)
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as error:
+        raise ScenarioError(problems_of(error), source) from None
+    except ScenarioError as error:
+        raise ScenarioError(error.problems, source) from None
+
+
+def parse_scenario_text(text: str, source: str | None = None) -> Scenario:
+    try:
+        data = yaml.safe_load(text)        # JSON is YAML too
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "file"
+        raise ScenarioError([{"field": where, "message": f"not valid YAML/JSON ({getattr(error, 'problem', error)})"}],
+                            source) from None
+    return parse_scenario(data, source)
+
+
+def bundled_scenarios() -> dict[str, Path]:
+    return {p.stem: p for p in sorted(SCENARIO_DIR.glob("*.yaml"))}
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A bundled scenario by name, or a YAML/JSON file by path."""
+    path = Path(name_or_path)
+    bundled = bundled_scenarios()
+    if not path.exists() and str(name_or_path) in bundled:
+        path = bundled[str(name_or_path)]
+    if not path.exists():
+        raise ScenarioError([{"field": "scenario", "message": f"no scenario file or bundled scenario named "
+                              f"{str(name_or_path)!r} (bundled: {', '.join(bundled)})"}])
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise ScenarioError([{"field": "scenario", "message": f"cannot read {path.name}: {error}"}]) from None
+    return parse_scenario_text(text, source=path.name)
+
+
+def dump_scenario(scenario: Scenario, path: str | Path | None = None) -> str:
+    """YAML (or JSON for a .json path) text of a scenario; written to path when given."""
+    data = scenario.model_dump(mode="json", exclude_none=True)
+    text = json.dumps(data, indent=2) if path is not None and str(path).endswith(".json") else \
+        yaml.safe_dump(data, sort_keys=False)
+    if path is not None:
+        Path(path).write_text(text, encoding="utf-8")
+    return text
+
+
+# ---------------------------------------------------------------------------- unit conversion
+class Units:
+    """Display <-> internal conversion for one scenario's unit system."""
+
+    def __init__(self, system: str):
+        self.system = system
+        self.speed_scale = KNOTS_TO_NM_PER_S if system == "atc" else 1.0
+
+    def heading_in(self, degrees: np.ndarray | float) -> np.ndarray:
+        """Display heading (deg) -> internal radians CCW from +x."""
+        d = np.asarray(degrees, dtype=float)
+        return np.radians(90.0 - d) if self.system == "atc" else np.radians(d)
+
+    def heading_out(self, radians: np.ndarray | float) -> np.ndarray:
+        r = np.degrees(np.asarray(radians, dtype=float))
+        return np.mod(90.0 - r, 360.0) if self.system == "atc" else np.mod(r, 360.0)
+
+    def speed_in(self, value):
+        return np.asarray(value, dtype=float) * self.speed_scale
+
+    def speed_out(self, value):
+        return np.asarray(value, dtype=float) / self.speed_scale
+
+    @property
+    def length_name(self) -> str:
+        return "nm" if self.system == "atc" else "units"
+
+    @property
+    def speed_name(self) -> str:
+        return "kt" if self.system == "atc" else "units/s"
+
+
+def default_eps(scenario: Scenario) -> float:
+    """eps by the spec's rule eps * R_w^2 / (2 d) <= 1, with a 0.8 margin, over every aircraft's d_i."""
+    arrival = [a.arrival_radius or default_arrival_radius(scenario, a) for a in scenario.aircraft] or \
+        [0.05 * scenario.sector_radius]
+    return 0.8 * 2.0 * min(arrival) / scenario.sector_radius ** 2
+
+
+def default_arrival_radius(scenario: Scenario, aircraft: AircraftSpec) -> float:
+    return max(2.0 * aircraft.radius, 0.025 * scenario.sector_radius)
+
+
+def nf_params(scenario: Scenario) -> NFParams:
+    c = scenario.controller
+    return NFParams(workspace_radius=scenario.sector_radius, sensing_radius=scenario.sensing_range, k=c.k,
+                    coop_threshold=c.coop_threshold, coop_max=c.coop_max,
+                    eps=c.eps if c.eps is not None else default_eps(scenario), eps_omega=c.eps_omega, k_phi=c.k_phi)
+
+
+def motion_limits(scenario: Scenario) -> MotionLimits:
+    units, lim = Units(scenario.units), scenario.limits
+    return MotionLimits(speed_cap_factor=lim.speed_cap_factor, turn_rate_max=math.radians(lim.turn_rate_max),
+                        speed_min=None if lim.speed_min is None else float(units.speed_in(lim.speed_min)),
+                        speed_max=None if lim.speed_max is None else float(units.speed_in(lim.speed_max)))
+
+
+def step_config(scenario: Scenario) -> StepConfig:
+    return StepConfig(params=nf_params(scenario), limits=motion_limits(scenario), dt=scenario.dt)
+
+
+def aircraft_rows(scenario: Scenario, aircraft: list[AircraftSpec], spawn_time: float = 0.0) -> World:
+    """World rows for aircraft specs (already validated against the scenario)."""
+    if not aircraft:
+        return empty_world()
+    units = Units(scenario.units)
+    n = len(aircraft)
+    position = np.array([[a.x, a.y] for a in aircraft], dtype=float)
+    target = np.array([[a.target.x, a.target.y] if a.target else [a.x, a.y] for a in aircraft], dtype=float)
+    bearing = np.arctan2(target[:, 1] - position[:, 1], target[:, 0] - position[:, 0])
+    target_heading = np.array([float(units.heading_in(a.target.heading)) if a.target and a.target.heading is not None
+                               else bearing[i] for i, a in enumerate(aircraft)])
+    modes = [MODE_BY_NAME[a.mode or "normal"] for a in aircraft]
+    profile = [Profile.AIRCRAFT if (a.profile or scenario.profile) == "aircraft" else Profile.UNICYCLE for a in aircraft]
+    speed = units.speed_in([a.speed for a in aircraft])
+    initial = np.where(np.array(modes) == Mode.OBSTACLE, 0.0, speed)
+    return make_rows(
+        n, callsign=[a.callsign for a in aircraft], position=position,
+        heading=units.heading_in([a.heading for a in aircraft]), radius=[a.radius for a in aircraft],
+        priority=[a.priority for a in aircraft], mode=modes, target=target, target_heading=target_heading,
+        desired_speed=np.maximum(speed, 1e-12), speed=initial,
+        arrival_radius=[a.arrival_radius or default_arrival_radius(scenario, a) for a in aircraft],
+        profile=profile, exit_on_arrival=[a.on_arrival == "exit" for a in aircraft], spawn_time=spawn_time)
+
+
+def build_simulation(scenario: Scenario) -> Simulation:
+    """A ready-to-step Simulation of a validated scenario (t = 0)."""
+    scheduled = [ScheduledChange(time=e.t, callsign=e.callsign, priority=e.priority,
+                                 mode=None if e.mode is None else MODE_BY_NAME[e.mode]) for e in scenario.events]
+    return Simulation(world=aircraft_rows(scenario, scenario.aircraft), config=step_config(scenario), scheduled=scheduled)

@@ -1,0 +1,188 @@
+"""The simulated world as a struct of arrays: one numpy array per quantity, one row per entity.
+
+Owns: the row layout (:class:`World`), the integer codes for modes, profiles and statuses, and the
+pure helpers that add rows, select rows and change an entity's class or mode.  Rows are never
+reordered during a run (an exited aircraft keeps its row with status EXITED), so indices stay valid
+between steps; ``compact`` drops finished rows when a caller wants to reclaim them.
+
+Internal units: lengths in the scenario's length unit, time in seconds, speeds in length/s,
+headings and turn rates in radians (counter-clockwise from +x).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from enum import IntEnum
+
+import numpy as np
+
+
+class Mode(IntEnum):
+    NORMAL = 0            # class >= 1, steered by the NF law
+    FAULTY = 1            # class 0: keeps its last speed and turn rate, cannot steer
+    EMERGENCY = 2         # class 0: flies direct to its target at its own speed, ignoring everyone
+    OBSTACLE = 3          # class 0: static
+    MOVING_OBSTACLE = 4   # class 0: constant velocity
+
+
+class Profile(IntEnum):
+    UNICYCLE = 0          # the paper's law exactly: bidirectional, sgn(p_i) heading rule
+    AIRCRAFT = 1          # forward flight in [u_min, u_max], |w| <= w_max
+
+
+class Status(IntEnum):
+    ACTIVE = 0            # flying (or standing, for obstacles)
+    HOLDING = 1           # arrived, on_arrival: hold (stays in the world, still sensed)
+    EXITED = 2            # arrived, on_arrival: exit (handed off, out of the world)
+    REMOVED = 3           # deleted by an operator, or left the sector (uncontrolled)
+
+
+MODE_NAMES = {m: m.name.lower() for m in Mode}
+PROFILE_NAMES = {p: p.name.lower() for p in Profile}
+STATUS_NAMES = {Status.ACTIVE: "active", Status.HOLDING: "holding", Status.EXITED: "exited",
+                Status.REMOVED: "removed"}
+
+
+@dataclass
+class World:
+    """All entities as parallel arrays (length N), plus the clock."""
+
+    callsign: np.ndarray        # (N,) object (str)
+    position: np.ndarray        # (N,2) q_i
+    heading: np.ndarray         # (N,) phi_i
+    speed: np.ndarray           # (N,) u_i applied at the last step (signed for the unicycle)
+    turn_rate: np.ndarray       # (N,) w_i applied at the last step
+    radius: np.ndarray          # (N,) r_i
+    priority: np.ndarray        # (N,) c_i, int64 >= 0
+    mode: np.ndarray            # (N,) Mode
+    profile: np.ndarray         # (N,) Profile
+    status: np.ndarray          # (N,) Status
+    target: np.ndarray          # (N,2) q_di
+    target_heading: np.ndarray  # (N,) phi_di
+    desired_speed: np.ndarray   # (N,) u_di
+    arrival_radius: np.ndarray  # (N,) d_i
+    exit_on_arrival: np.ndarray  # (N,) bool
+    start_position: np.ndarray  # (N,2) where it entered (for the deviation metric)
+    spawn_time: np.ndarray      # (N,) s
+    arrival_time: np.ndarray    # (N,) s since spawn, NaN until arrived
+    phi: np.ndarray             # (N,) Phi_i at the last step (NaN for class 0)
+    limited_steps: np.ndarray   # (N,) steps in which a speed or turn limit bound
+    speed_capped_steps: np.ndarray  # (N,) steps in which the speed limit bound
+    turn_capped_steps: np.ndarray   # (N,) steps in which the turn-rate limit bound
+    max_speed_demand: np.ndarray  # (N,) largest |u_law| / u_d seen
+    min_clearance: np.ndarray   # (N,) min over sensed pairs of |q_i - q_j| - r_i - r_j
+    max_deviation: np.ndarray   # (N,) max distance from the straight start-target segment
+    time: float = 0.0
+    step_index: int = 0
+
+    @property
+    def size(self) -> int:
+        return int(self.position.shape[0])
+
+    def index_of(self, callsign: str) -> int:
+        """Row of a callsign still in the world (not exited/removed); KeyError if none."""
+        hits = np.flatnonzero((self.callsign == callsign) & in_world(self))
+        if hits.size == 0:
+            raise KeyError(callsign)
+        return int(hits[0])
+
+    def copy(self) -> "World":
+        values = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            values[f.name] = value.copy() if isinstance(value, np.ndarray) else value
+        return World(**values)
+
+
+ARRAY_FIELDS = tuple(f.name for f in fields(World) if f.name not in ("time", "step_index"))
+
+
+def empty_world() -> World:
+    z = np.zeros
+    return World(callsign=np.zeros(0, dtype=object), position=z((0, 2)), heading=z(0), speed=z(0),
+                 turn_rate=z(0), radius=z(0), priority=z(0, dtype=np.int64), mode=z(0, dtype=np.int8),
+                 profile=z(0, dtype=np.int8), status=z(0, dtype=np.int8), target=z((0, 2)),
+                 target_heading=z(0), desired_speed=z(0), arrival_radius=z(0),
+                 exit_on_arrival=z(0, dtype=bool), start_position=z((0, 2)), spawn_time=z(0),
+                 arrival_time=z(0), phi=z(0), limited_steps=z(0, dtype=np.int64),
+                 speed_capped_steps=z(0, dtype=np.int64), turn_capped_steps=z(0, dtype=np.int64),
+                 max_speed_demand=z(0), min_clearance=z(0), max_deviation=z(0))
+
+
+def make_rows(n: int, *, callsign, position, heading, radius, priority, mode, target, desired_speed,
+              arrival_radius, target_heading=None, speed=None, turn_rate=None, profile=Profile.UNICYCLE,
+              exit_on_arrival=False, spawn_time: float = 0.0) -> World:
+    """A World of n new rows; scalars broadcast.  The caller validates the values."""
+
+    def arr(value, dtype=float, shape=(n,)):
+        return np.array(np.broadcast_to(np.asarray(value, dtype=dtype), shape), dtype=dtype)
+
+    position = arr(position, shape=(n, 2))
+    desired_speed = arr(desired_speed)
+    return World(
+        callsign=np.array(np.broadcast_to(np.asarray(callsign, dtype=object), (n,)), dtype=object),
+        position=position, heading=arr(heading),
+        speed=arr(desired_speed if speed is None else speed), turn_rate=arr(0.0 if turn_rate is None else turn_rate),
+        radius=arr(radius), priority=arr(priority, np.int64), mode=arr(mode, np.int8),
+        profile=arr(profile, np.int8), status=arr(Status.ACTIVE, np.int8), target=arr(target, shape=(n, 2)),
+        target_heading=arr(0.0 if target_heading is None else target_heading), desired_speed=desired_speed,
+        arrival_radius=arr(arrival_radius), exit_on_arrival=arr(exit_on_arrival, bool),
+        start_position=position.copy(), spawn_time=arr(spawn_time), arrival_time=arr(np.nan),
+        phi=arr(np.nan), limited_steps=arr(0, np.int64), speed_capped_steps=arr(0, np.int64),
+        turn_capped_steps=arr(0, np.int64), max_speed_demand=arr(0.0), min_clearance=arr(np.inf),
+        max_deviation=arr(0.0))
+
+
+def concat(world: World, rows: World) -> World:
+    """The world with rows appended (a new World; the clock is the first one's)."""
+    values = {name: np.concatenate([getattr(world, name), getattr(rows, name)]) for name in ARRAY_FIELDS}
+    return World(**values, time=world.time, step_index=world.step_index)
+
+
+def take(world: World, index: np.ndarray) -> World:
+    values = {name: getattr(world, name)[index] for name in ARRAY_FIELDS}
+    return World(**values, time=world.time, step_index=world.step_index)
+
+
+def in_world(world: World) -> np.ndarray:
+    """Rows that are present in the sector: active or holding."""
+    return world.status <= Status.HOLDING
+
+
+def controlled(world: World) -> np.ndarray:
+    """Rows steered by the NF law: present, class >= 1, normal mode."""
+    return in_world(world) & (world.priority >= 1) & (world.mode == Mode.NORMAL)
+
+
+def compact(world: World) -> World:
+    """Drop exited and removed rows (indices change: callers must drop index caches)."""
+    return take(world, np.flatnonzero(in_world(world)))
+
+
+def resolve_class(priority: int, mode: Mode | None) -> tuple[int, Mode]:
+    """The (class, mode) pair an operator's change means; ValueError if inconsistent.
+
+    priority 0 with no mode is an emergency; class >= 1 with no mode is normal NF control;
+    every non-normal mode is class 0.
+    """
+    if priority < 0:
+        raise ValueError("priority must be >= 0")
+    if mode is None:
+        mode = Mode.EMERGENCY if priority == 0 else Mode.NORMAL
+    if priority == 0 and mode == Mode.NORMAL:
+        raise ValueError("priority 0 needs a class-0 mode (emergency, faulty, obstacle, moving_obstacle)")
+    if priority >= 1 and mode != Mode.NORMAL:
+        raise ValueError(f"mode {MODE_NAMES[Mode(mode)]} is class 0: priority must be 0")
+    return priority, Mode(mode)
+
+
+def set_class(world: World, index: int, priority: int, mode: Mode | None = None) -> None:
+    """Change one entity's priority class and mode in place (takes effect at the next step)."""
+    priority, mode = resolve_class(priority, mode)
+    world.priority[index] = priority
+    world.mode[index] = mode
+    if mode in (Mode.OBSTACLE,):
+        world.speed[index] = 0.0
+        world.turn_rate[index] = 0.0
+    if mode == Mode.MOVING_OBSTACLE:
+        world.turn_rate[index] = 0.0

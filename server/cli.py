@@ -1,0 +1,52 @@
+"""The `nfatc` command line: `run` (headless fast-time), `figures` (the paper's plots), `serve` (the service).
+
+Owns argument parsing and exit codes only: a bad scenario or argument prints one message naming the
+problem and exits 2; everything else is delegated (nav_core for runs, server.runtime for serve,
+server.figures for plots, server.report for summaries).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="nfatc", description="NF-ATC: decentralised navigation-function ATC simulation")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="headless fast-time run of a scenario, with a summary")
+    run.add_argument("scenario", help="bundled scenario name or path to a YAML/JSON file")
+    run.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    run.add_argument("--dt", type=float, default=None, help="time step in s (default: the scenario's)")
+    run.add_argument("--json", dest="json_out", default=None, help="write the summary as JSON here")
+    run.add_argument("--csv", dest="csv_out", default=None, help="write trajectories (t, callsign, x, y, heading, speed) here")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    figures = sub.add_parser("figures", help="PNG figures of the paper (shapes, Phi cuts and maps, trajectories)")
+    figures.add_argument("--out", default="figures", help="output directory")
+
+    serve = sub.add_parser("serve", help="the live simulation service (REST API, console, 3D viewer)")
+    serve.add_argument("--scenario", default="sector_random_50", help="bundled scenario name or path")
+    serve.add_argument("--host", default="127.0.0.1")
+    serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument("--viewer-port", type=int, default=8080, help="viser 3D viewer port (0: none)")
+    serve.add_argument("--speed", default="1.0", help="real-time factor, or 'max' for as fast as possible")
+    serve.add_argument("--paused", action="store_true", help="load the scenario but do not start the clock")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "run":
+        from .run_cli import run_command
+        return run_command(args)
+    if args.command == "figures":
+        from .figures import figures_command
+        return figures_command(args)
+    from .runtime import serve_command
+    return serve_command(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
