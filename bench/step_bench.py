@@ -69,26 +69,34 @@ def disc_radius_for(n: int, neighbours: float) -> float:
     return math.sqrt(n / (math.pi * density))
 
 
-def jitter_grid(n: int, radius: float, spacing: float, min_distance: float,
-                rng: np.random.Generator) -> np.ndarray:
-    """n points in the disc |q| <= radius with pairwise distance > min_distance.
+def separated_points(n: int, radius: float, min_distance: float, rng: np.random.Generator,
+                     max_iterations: int = 1000) -> np.ndarray:
+    """n points in the disc |q| <= radius with every pairwise distance > min_distance.
 
-    A square grid of the given spacing, each node jittered by at most (spacing - min_distance) / 2
-    per axis, so two nodes are never closer than min_distance; n of the nodes inside the disc are
-    picked at random.
+    Uniform random points, then relaxation: every pair closer than min_distance is pushed apart
+    along its line (each by half the overlap, plus 5 %), points pushed out of the disc are put back
+    on its rim, until no pair is too close.  Converges in a few tens of sweeps at these densities
+    (area fraction of the hard discs ~0.4), and keeps the counts within R_s close to a uniform
+    random layout (a jittered lattice would not: at R_s / spacing ~ 2 it has ~8 neighbours, not 10).
     """
-    amplitude = 0.5 * (spacing - min_distance) * 0.999
-    if amplitude <= 0:
-        raise ValueError("spacing must exceed min_distance")
-    half = int(math.ceil(radius / spacing)) + 1
-    axis = spacing * np.arange(-half, half + 1)
-    gx, gy = np.meshgrid(axis, axis)
-    nodes = np.column_stack([gx.ravel(), gy.ravel()])
-    nodes = nodes + rng.uniform(-amplitude, amplitude, size=nodes.shape)
-    nodes = nodes[np.hypot(nodes[:, 0], nodes[:, 1]) <= radius]
-    if nodes.shape[0] < n:
-        raise ValueError(f"only {nodes.shape[0]} grid nodes for {n} points")
-    return nodes[rng.choice(nodes.shape[0], size=n, replace=False)]
+    rho = radius * np.sqrt(rng.uniform(size=n))
+    angle = rng.uniform(0.0, 2.0 * math.pi, size=n)
+    q = np.column_stack([rho * np.cos(angle), rho * np.sin(angle)])
+    goal = 1.05 * min_distance
+    for _ in range(max_iterations):
+        close = cKDTree(q).query_pairs(min_distance, output_type="ndarray")
+        if close.size == 0:
+            return q
+        i, j = close[:, 0], close[:, 1]
+        d = q[i] - q[j]
+        dist = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)
+        push = (0.5 * (goal - dist) / dist)[:, None] * d
+        for c in range(2):
+            q[:, c] += np.bincount(i, weights=push[:, c], minlength=n) - np.bincount(j, weights=push[:, c], minlength=n)
+        r = np.hypot(q[:, 0], q[:, 1])
+        out = r > radius
+        q[out] *= (radius / r[out])[:, None]
+    raise RuntimeError("could not separate the initial positions")
 
 
 def random_targets(start: np.ndarray, radius: float, min_distance: float, rng: np.random.Generator) -> np.ndarray:
@@ -115,10 +123,7 @@ def build_scenario(n: int, *, neighbours: float = 10.0, mixed_priority: bool = F
     rng = np.random.default_rng([seed, n])
     R_w = disc_radius_for(n, neighbours)
     inner = R_w - RADIUS - MARGIN                      # nobody starts touching the boundary
-    density = n / (math.pi * inner**2)                 # grid nodes available in the inner disc
-    spacing = 0.95 / math.sqrt(density)                # ~10% spare nodes to pick from
-    min_distance = 2.0 * RADIUS + MARGIN
-    position = jitter_grid(n, inner, spacing, min_distance, rng)
+    position = separated_points(n, inner, 2.0 * RADIUS + MARGIN, rng)
     # nobody can arrive while a world is in use: |u| <= speed_cap_factor * u_d over ROUND_STEPS
     limits = MotionLimits()
     flown = limits.speed_cap_factor * DESIRED_SPEED * ROUND_STEPS * DT
@@ -193,7 +198,8 @@ def measure(scenario: Scenario, make_cache: Callable[[], object] | None, *, min_
     times: list[float] = []
     neighbours: list[float] = []
     within: list[float] = []
-    builds = arrivals = 0
+    builds = arrivals = los = 0
+    limited: list[float] = []
     R_s2 = scenario.config.params.sensing_radius ** 2
     while (len(times) < min_steps or sum(times) < min_time) and len(times) < max_steps:
         cache = make_cache() if make_cache is not None else None
@@ -207,12 +213,14 @@ def measure(scenario: Scenario, make_cache: Callable[[], object] | None, *, min_
             if len(times) >= min_steps and sum(times) >= min_time:
                 break
         neighbours.append(sim.last_threat_pairs.size / n)
-        # others within R_s (any class), from the candidate pairs of the last step
-        i, j = sim.cache.pairs(sim.world.position, scenario.config.params.sensing_radius)
-        delta = sim.world.position[i] - sim.world.position[j]
+        # others strictly within R_s (any class) at the end, from a fresh tree (untimed)
+        close = cKDTree(sim.world.position).query_pairs(scenario.config.params.sensing_radius, output_type="ndarray")
+        delta = sim.world.position[close[:, 0]] - sim.world.position[close[:, 1]]
         within.append(2.0 * np.count_nonzero(np.einsum("ij,ij->i", delta, delta) < R_s2) / n)
         builds += sim.cache.builds
         arrivals += sum(1 for event in sim.events if event["type"] == "arrival")
+        los += sim.los_events_controlled + sim.los_events_uncontrolled
+        limited.append(float(np.mean(sim.last_limited)))
     steps = np.asarray(times)
     median, mean = float(np.median(steps)), float(np.mean(steps))
     return {
@@ -227,6 +235,8 @@ def measure(scenario: Scenario, make_cache: Callable[[], object] | None, *, min_
         "steps_timed": int(steps.size),
         "neighbour_builds": int(builds),
         "arrivals": int(arrivals),
+        "limited_fraction": float(np.mean(limited)),   # aircraft whose speed or turn limit bound (last step)
+        "los_events": int(los),                        # loss-of-separation events over all copies
         "workspace_radius": scenario.workspace_radius,
     }
 
@@ -242,10 +252,10 @@ def naive_agreement(scenario: Scenario, steps: int = 5) -> float:
 
 
 def plan(n: int) -> dict:
-    """Warm-up and minimum timed steps: at least 0.5 s and 5 steps; few steps at large N."""
+    """Warm-up and minimum timed steps: at least 2 s and 10 steps; just 10 steps at large N."""
     if n >= 50_000:
-        return {"min_time": 0.0, "min_steps": 5, "warmup": 2}
-    return {"min_time": 0.5, "min_steps": 5, "warmup": 3}
+        return {"min_time": 0.0, "min_steps": 10, "warmup": 2}
+    return {"min_time": 2.0, "min_steps": 10, "warmup": 3}
 
 
 def naive_plan(n: int) -> dict:
@@ -258,11 +268,12 @@ def naive_plan(n: int) -> dict:
 def fmt_row(row: dict, extra: str = "") -> str:
     return (f"{row['n']:>7d}  {row['us_per_agent_step']:>10.2f}  {row['us_per_agent_step_mean']:>10.2f}  "
             f"{row['step_ms']:>10.2f}  {row['mean_neighbours']:>8.2f}  {row['mean_within_rs']:>8.2f}  "
-            f"{row['steps_timed']:>5d}  {row['neighbour_builds']:>6d}{extra}")
+            f"{row['steps_timed']:>5d}  {row['neighbour_builds']:>6d}  {100 * row['limited_fraction']:>5.0f}%  "
+            f"{row['los_events']:>5d}{extra}")
 
 
 HEADER = (f"{'n':>7}  {'us/ag-step':>10}  {'(mean)':>10}  {'step_ms':>10}  {'threats':>8}  {'in R_s':>8}  "
-          f"{'steps':>5}  {'builds':>6}")
+          f"{'steps':>5}  {'builds':>6}  {'limit':>6}  {'LoS':>5}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -283,7 +294,8 @@ def main(argv: list[str] | None = None) -> int:
           f"scipy {__import__('scipy').__version__}, {platform.machine()}")
     print("us/ag-step = median step time / N; (mean) = mean step time / N (includes the Verlet rebuild steps); "
           "threats = close threat pairs per agent; in R_s = others within R_s per agent; builds = neighbour "
-          "searches (tree builds, or all-pairs matrices)")
+          "searches (tree builds, or all-pairs matrices); limit = aircraft on a speed/turn limit at the last step; "
+          "LoS = loss-of-separation events (both counted over all steps run, warm-up included)")
 
     scenarios: dict[int, Scenario] = {}
 
@@ -320,7 +332,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"agreement: max |q_tree - q_naive| after 5 steps at N={NAIVE_NS[1]}: {agreement:.3g}")
 
     by_n = {row["n"]: row for row in rows}
-    ratio = by_n[100_000]["step_ms"] / by_n[10_000]["step_ms"] if 100_000 in by_n and 10_000 in by_n else None
+    both = 100_000 in by_n and 10_000 in by_n
+    ratio = by_n[100_000]["step_ms"] / by_n[10_000]["step_ms"] if both else None
+    ratio_mean = by_n[100_000]["step_ms_mean"] / by_n[10_000]["step_ms_mean"] if both else None
     us_10k = by_n[10_000]["us_per_agent_step"] if 10_000 in by_n else None
     targets = {
         "us_per_agent_step_at_10k": {"target": TARGET_US_AT_10K, "measured": us_10k,
@@ -335,6 +349,7 @@ def main(argv: list[str] | None = None) -> int:
     if ratio is not None:
         print(f"  t(100k)/t(10k) per step:    {ratio:.2f}  (target <= {TARGET_RATIO_100K_10K:g}, linear = 10)  "
               f"{'met' if targets['ratio_100k_10k']['met'] else 'NOT met'}")
+        print(f"  (same ratio from the mean step times, rebuild steps included: {ratio_mean:.2f})")
     else:
         print("  t(100k)/t(10k): not measured (--quick)")
     if any(row["arrivals"] for row in rows + naive_rows):
@@ -343,7 +358,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\ntotal benchmark time {elapsed:.1f} s")
 
     if args.json:
-        result = {"rows": rows, "naive_rows": naive_rows, "ratio_100k_10k": ratio, "targets": targets,
+        result = {"rows": rows, "naive_rows": naive_rows, "ratio_100k_10k": ratio,
+                  "ratio_100k_10k_mean": ratio_mean, "targets": targets,
                   "naive_agreement_max_position_diff": agreement,
                   "settings": {"radius": RADIUS, "sensing_radius": SENSING_RADIUS, "desired_speed": DESIRED_SPEED,
                                "dt": DT, "arrival_radius": ARRIVAL_RADIUS, "neighbours": args.neighbours,

@@ -29,7 +29,7 @@ import numpy as np
 
 from . import control
 from .field import _segment_sum, field_kernel
-from .neighbours import NeighbourCache, directed_threats
+from .neighbours import NeighbourCache, PairList, directed_threats
 from .params import StepConfig
 from .state import (MODE_NAMES, Mode, Profile, Status, World, concat, controlled, in_world,
                     resolve_class)
@@ -61,6 +61,80 @@ def time_bound(desired_speed: np.ndarray, eps: float) -> np.ndarray:
     """t_i,max = 1 / (u_di eps)."""
     with np.errstate(divide="ignore"):
         return 1.0 / (np.asarray(desired_speed, dtype=float) * eps)
+
+
+@dataclass
+class NFInputs:
+    """The law's quantities for the controlled rows of one step (all (M,) or (M,2))."""
+
+    phi: np.ndarray
+    grad: np.ndarray
+    P: np.ndarray
+    phi_dot_others: np.ndarray
+    u_law: np.ndarray
+    u: np.ndarray
+    phi_nh: np.ndarray
+    phi_nh_dot: np.ndarray
+    w_law: np.ndarray
+    w: np.ndarray
+    speed_bound: np.ndarray
+    turn_bound: np.ndarray
+    demand: np.ndarray
+
+
+def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList, delta: np.ndarray,
+              radius_sum: np.ndarray, J: np.ndarray, sensed_velocity: np.ndarray, config: StepConfig) -> NFInputs:
+    """u_i and w_i of the controlled rows (spec "Control"), with the motion limits applied.
+
+    rows: world rows of the controlled agents; owner_row: per pair, the owner's index into rows;
+    delta = q_i - q_j and radius_sum = r_i + r_j per pair; J = J_i of the rows; sensed_velocity: v_j
+    of every world row (last inputs at current headings).
+    """
+    params, limits = config.params, config.limits
+    position, heading = world.position, world.heading
+    q, target = position[rows], world.target[rows]
+    field = field_kernel(q, target, world.radius[rows], owner_row, pairs.slot, pairs.width, delta, radius_sum, params)
+    grad = field.grad
+    P = np.einsum("ij,ij->i", J, grad)                                   # P_i = J_i . grad_i
+    # dPhi_i/dt = sum_j (dPhi_i/dq_j) . v_j over the close threat set
+    phi_dot_others = _segment_sum(np.einsum("ij,ij->i", field.grad_other, sensed_velocity[pairs.other]),
+                                  owner_row, rows.size)
+    desired = world.desired_speed[rows]
+    distance = np.hypot(q[:, 0] - target[:, 0], q[:, 1] - target[:, 1])
+    U = control.reference_speed(distance, desired, world.arrival_radius[rows])   # U_i
+    u_law = control.speed_law(P, phi_dot_others, U, params.eps)
+
+    forward_only = world.profile[rows] == Profile.AIRCRAFT
+    cap = limits.speed_cap_factor * desired
+    low = np.where(forward_only, limits.speed_min if limits.speed_min is not None else 0.5 * desired, -cap)
+    high = np.where(forward_only, limits.speed_max if limits.speed_max is not None else cap, cap)
+    u = np.clip(u_law, low, high)
+    speed_bound = np.abs(u - u_law) > 1e-12 * np.maximum(desired, 1e-300)
+    # An arrived agent holding at its target with no close threat is parked: the law's demand there
+    # (|u| ~ eps u_d R_w^2 / (2 d) as P_i -> 0) is a discrete-time artefact that would make it
+    # chatter around the fix.  A threat in range wakes it up again.
+    parked = (world.status[rows] == Status.HOLDING) & (np.bincount(owner_row, minlength=rows.size) == 0)
+    u = np.where(parked, 0.0, u)
+    with np.errstate(invalid="ignore"):
+        demand = np.where(np.isfinite(u_law), np.abs(u_law), np.inf) / desired
+
+    # phi_nh_dot: complex-step derivative of grad_i along the motion of i (u_i just computed) and
+    # of its close threats (sensed velocities): exact to rounding, no hand-written Hessian.
+    v_self = u[:, None] * J
+    h = COMPLEX_STEP
+    field_c = field_kernel(q + 1j * h * v_self, target, world.radius[rows], owner_row, pairs.slot, pairs.width,
+                           delta + 1j * h * (v_self[owner_row] - sensed_velocity[pairs.other]), radius_sum, params)
+    grad_dot = field_c.grad.imag / h
+    phi_nh = control.nonholonomic_heading(grad, q, target, world.target_heading[rows], forward_only)
+    phi_nh_dot = control.heading_rate(grad, grad_dot)
+    w_law = control.turn_law(heading[rows], phi_nh, phi_nh_dot, params.k_phi, params.eps_omega)
+    w = np.clip(w_law, -limits.turn_rate_max, limits.turn_rate_max)
+    turn_bound = np.abs(w - w_law) > 1e-12
+
+    w = np.where(parked, 0.0, w)
+    return NFInputs(phi=field.phi, grad=grad, P=P, phi_dot_others=phi_dot_others, u_law=u_law, u=u,
+                    phi_nh=phi_nh, phi_nh_dot=phi_nh_dot, w_law=w_law, w=w, speed_bound=speed_bound & ~parked,
+                    turn_bound=turn_bound & ~parked, demand=np.where(parked, 0.0, demand))
 
 
 @dataclass
@@ -184,50 +258,14 @@ class Simulation:
         limited = np.zeros(world.size, dtype=bool)
 
         if rows.size:
-            q, target = position[rows], world.target[rows]
-            field = field_kernel(q, target, world.radius[rows], owner_row, pairs.slot, pairs.width,
-                                 delta, radius_sum, params)
-            grad = field.grad
-            J = J_all[rows]
-            P = np.einsum("ij,ij->i", J, grad)                                   # P_i = J_i . grad_i
-            # dPhi_i/dt = sum_j (dPhi_i/dq_j) . v_j over the close threat set
-            phi_dot_others = _segment_sum(np.einsum("ij,ij->i", field.grad_other, sensed_velocity[pairs.other]),
-                                          owner_row, rows.size)
-            desired = world.desired_speed[rows]
-            distance = np.hypot(q[:, 0] - target[:, 0], q[:, 1] - target[:, 1])
-            U = control.reference_speed(distance, desired, world.arrival_radius[rows])   # U_i
-            u_law = control.speed_law(P, phi_dot_others, U, params.eps)
-
-            forward_only = world.profile[rows] == Profile.AIRCRAFT
-            cap = limits.speed_cap_factor * desired
-            low = np.where(forward_only, limits.speed_min if limits.speed_min is not None else 0.5 * desired, -cap)
-            high = np.where(forward_only, limits.speed_max if limits.speed_max is not None else cap, cap)
-            u = np.clip(u_law, low, high)
-            speed_bound = np.abs(u - u_law) > 1e-12 * np.maximum(desired, 1e-300)
-            with np.errstate(invalid="ignore"):
-                demand = np.where(np.isfinite(u_law), np.abs(u_law), np.inf) / desired
-
-            # phi_nh_dot: complex-step derivative of grad_i along the motion of i (u_i just
-            # computed) and of its close threats (sensed velocities): exact to rounding.
-            v_self = u[:, None] * J
-            h = COMPLEX_STEP
-            field_c = field_kernel(q + 1j * h * v_self, target, world.radius[rows], owner_row, pairs.slot,
-                                   pairs.width, delta + 1j * h * (v_self[owner_row] - sensed_velocity[pairs.other]),
-                                   radius_sum, params)
-            grad_dot = field_c.grad.imag / h
-            phi_nh = control.nonholonomic_heading(grad, q, target, world.target_heading[rows], forward_only)
-            phi_nh_dot = control.heading_rate(grad, grad_dot)
-            w_law = control.turn_law(heading[rows], phi_nh, phi_nh_dot, params.k_phi, params.eps_omega)
-            w = np.clip(w_law, -limits.turn_rate_max, limits.turn_rate_max)
-            turn_bound = np.abs(w - w_law) > 1e-12
-
-            u_new[rows], w_new[rows] = u, w
-            world.phi[rows] = field.phi
-            world.speed_capped_steps[rows] += speed_bound
-            world.turn_capped_steps[rows] += turn_bound
-            world.limited_steps[rows] += speed_bound | turn_bound
-            limited[rows] = speed_bound | turn_bound
-            world.max_speed_demand[rows] = np.maximum(world.max_speed_demand[rows], demand)
+            law = nf_inputs(world, rows, owner_row, pairs, delta, radius_sum, J_all[rows], sensed_velocity, self.config)
+            u_new[rows], w_new[rows] = law.u, law.w
+            world.phi[rows] = law.phi
+            world.speed_capped_steps[rows] += law.speed_bound
+            world.turn_capped_steps[rows] += law.turn_bound
+            world.limited_steps[rows] += law.speed_bound | law.turn_bound
+            limited[rows] = law.speed_bound | law.turn_bound
+            world.max_speed_demand[rows] = np.maximum(world.max_speed_demand[rows], law.demand)
 
         self._uncontrolled_inputs(present, u_new, w_new)
         moving = present & ~((world.status == Status.HOLDING) & (world.mode != Mode.NORMAL))

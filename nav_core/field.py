@@ -9,6 +9,7 @@ derivative of the gradient along the motion (phi_nh_dot) without hand-written He
 Public entry points:
     evaluate_field(q, radius, priority, target, params) -> (phi, grad)
     evaluate_field_pairs(...)                           -> FieldResult (phi, grad, pairs, dPhi_i/dq_j)
+    field_at_points(agent, points, ...)                 -> FieldResult of one agent placed at each point
     field_on_grid(agent, xs, ys, q, radius, priority, target, params) -> Phi_agent over a grid (Fig. 4)
     shaping(x), cooperation(G, params)                  -> the paper's L(x) and f_i(G)
 """
@@ -62,10 +63,14 @@ def _segment_sum(values: np.ndarray, owner: np.ndarray, rows: int) -> np.ndarray
     """Sum per owner of pair values (P,) or (P,2); complex-safe (bincount takes real weights)."""
     if values.ndim == 2:
         return np.stack([_segment_sum(values[:, c], owner, rows) for c in range(values.shape[1])], axis=1)
-    if np.iscomplexobj(values):
+    if values.dtype == np.complex128:
         return (np.bincount(owner, weights=values.real, minlength=rows)
                 + 1j * np.bincount(owner, weights=values.imag, minlength=rows))
-    return np.bincount(owner, weights=values, minlength=rows)
+    if values.dtype == np.float64:
+        return np.bincount(owner, weights=values, minlength=rows)
+    out = np.zeros(rows, dtype=values.dtype)     # other precisions (extended-precision checks)
+    np.add.at(out, owner, values)
+    return out
 
 
 def leave_one_out_products(g: np.ndarray, owner: np.ndarray, slot: np.ndarray, rows: int,
@@ -186,31 +191,42 @@ def evaluate_field(q: np.ndarray, radius: np.ndarray, priority: np.ndarray, targ
     return result.phi, result.grad
 
 
-def field_on_grid(agent: int, xs: np.ndarray, ys: np.ndarray, q: np.ndarray, radius: np.ndarray,
-                  priority: np.ndarray, target: np.ndarray, params: NFParams) -> np.ndarray:
-    """Phi of one agent over the grid xs x ys (shape (len(ys), len(xs))), everyone else fixed.
+def field_at_points(agent: int, points: np.ndarray, q: np.ndarray, radius: np.ndarray, priority: np.ndarray,
+                    target: np.ndarray, params: NFParams) -> FieldResult:
+    """Phi of one agent (and G_i, beta_i) if it stood at each of the points, everyone else fixed.
 
-    Cells outside the workspace, or inside another agent's disc, read 1 (the collision value).
-    Cost is O(cells * close threats): the threats are those within R_s of each cell.
+    Cost is O(points * close threats): a tree finds the threats within R_s of each point.
     """
     q = np.asarray(q, dtype=float)
     radius = np.asarray(radius, dtype=float)
     priority = np.asarray(priority)
-    gx, gy = np.meshgrid(np.asarray(xs, dtype=float), np.asarray(ys, dtype=float))
-    cells = np.column_stack([gx.ravel(), gy.ravel()])
-    threat = np.flatnonzero((priority <= priority[agent]) & (np.arange(q.shape[0]) != agent))
-    m = cells.shape[0]
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    m = points.shape[0]
+    threat = np.flatnonzero((priority <= priority[agent]) & (np.arange(q.shape[0]) != agent)) \
+        if priority[agent] > 0 else np.zeros(0, dtype=np.int64)
     if threat.size:
-        close = cKDTree(cells).sparse_distance_matrix(cKDTree(q[threat]), params.sensing_radius,
-                                                      output_type="ndarray")
+        close = cKDTree(points).sparse_distance_matrix(cKDTree(q[threat]), params.sensing_radius,
+                                                       output_type="ndarray")
         close = close[close["v"] < params.sensing_radius]
         pairs = sort_into_rows(close["i"].astype(np.int64), threat[close["j"]].astype(np.int64))
     else:
         pairs = sort_into_rows(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
-    owner, other, slot, width = pairs.owner, pairs.other, pairs.slot, pairs.width
-    result = field_kernel(cells, np.broadcast_to(target[agent], cells.shape), np.full(m, radius[agent]),
-                          owner, slot, width, cells[owner] - q[other], radius[agent] + radius[other], params)
-    phi = result.phi.copy()
-    outside = np.hypot(cells[:, 0], cells[:, 1]) + radius[agent] >= params.workspace_radius
+    result = field_kernel(points, np.broadcast_to(np.asarray(target, dtype=float)[agent], points.shape),
+                          np.full(m, radius[agent]), pairs.owner, pairs.slot, pairs.width,
+                          points[pairs.owner] - q[pairs.other], radius[agent] + radius[pairs.other], params)
+    result.pairs = pairs
+    return result
+
+
+def field_on_grid(agent: int, xs: np.ndarray, ys: np.ndarray, q: np.ndarray, radius: np.ndarray,
+                  priority: np.ndarray, target: np.ndarray, params: NFParams) -> np.ndarray:
+    """Phi of one agent over the grid xs x ys (shape (len(ys), len(xs))), everyone else fixed (Fig. 4).
+
+    Cells outside the workspace, or inside another agent's disc, read 1 (the collision value).
+    """
+    gx, gy = np.meshgrid(np.asarray(xs, dtype=float), np.asarray(ys, dtype=float))
+    cells = np.column_stack([gx.ravel(), gy.ravel()])
+    phi = field_at_points(agent, cells, q, radius, priority, target, params).phi.copy()
+    outside = np.hypot(cells[:, 0], cells[:, 1]) + np.asarray(radius, dtype=float)[agent] >= params.workspace_radius
     phi[outside] = 1.0
     return phi.reshape(gx.shape)

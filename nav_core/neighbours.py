@@ -3,7 +3,8 @@
 Owns: candidate pairs within a cut-off (scipy's cKDTree, O(N log N) build, output proportional to
 the pairs found), the Verlet-style cache that reuses candidates while nobody has moved more than
 half the skin, and the threat-set filter that turns candidates into the directed close threat
-pairs (owner i, threat j) of the spec:  j in T_i  iff  j != i and c_j <= c_i, and |q_i - q_j| < R_s.
+pairs (owner i, threat j) of the spec:  j in T_i  iff  j != i and c_j <= c_i, and |q_i - q_j| < R_s;
+a class-0 entity avoids nobody (its threat set is empty), so sensing is mutual iff c_i == c_j != 0.
 Pairs come sorted by owner with a slot number (the pair's column within its owner's row), which is
 the layout the field kernel's leave-one-out products use.
 """
@@ -66,7 +67,7 @@ def directed_threats(i: np.ndarray, j: np.ndarray, position: np.ndarray, priorit
     i, j = i[close], j[close]
     a = np.concatenate([i, j])
     b = np.concatenate([j, i])
-    keep = owner_mask[a] & (priority[b] <= priority[a])
+    keep = owner_mask[a] & (priority[a] > 0) & (priority[b] <= priority[a])   # class 0 avoids nobody
     return sort_into_rows(a[keep], b[keep])
 
 

@@ -331,7 +331,16 @@ def aircraft_rows(scenario: Scenario, aircraft: list[AircraftSpec], spawn_time: 
     units = Units(scenario.units)
     n = len(aircraft)
     position = np.array([[a.x, a.y] for a in aircraft], dtype=float)
+    heading = units.heading_in([a.heading for a in aircraft])
     target = np.array([[a.target.x, a.target.y] if a.target else [a.x, a.y] for a in aircraft], dtype=float)
+    # a moving entity with no target (faulty, moving obstacle): its straight line ends where its
+    # initial heading is well past the sector edge, so max_deviation measures how far it strayed from that line
+    for i, a in enumerate(aircraft):
+        if a.target is None and a.mode in ("faulty", "moving_obstacle") and a.speed > 0:
+            direction = np.array([math.cos(heading[i]), math.sin(heading[i])])
+            along = float(position[i] @ direction)
+            reach = -along + math.sqrt(along * along - float(position[i] @ position[i]) + (1.5 * scenario.sector_radius) ** 2)
+            target[i] = position[i] + reach * direction
     bearing = np.arctan2(target[:, 1] - position[:, 1], target[:, 0] - position[:, 0])
     target_heading = np.array([float(units.heading_in(a.target.heading)) if a.target and a.target.heading is not None
                                else bearing[i] for i, a in enumerate(aircraft)])
@@ -341,7 +350,7 @@ def aircraft_rows(scenario: Scenario, aircraft: list[AircraftSpec], spawn_time: 
     initial = np.where(np.array(modes) == Mode.OBSTACLE, 0.0, speed)
     return make_rows(
         n, callsign=[a.callsign for a in aircraft], position=position,
-        heading=units.heading_in([a.heading for a in aircraft]), radius=[a.radius for a in aircraft],
+        heading=heading, radius=[a.radius for a in aircraft],
         priority=[a.priority for a in aircraft], mode=modes, target=target, target_heading=target_heading,
         desired_speed=np.maximum(speed, 1e-12), speed=initial,
         arrival_radius=[a.arrival_radius or default_arrival_radius(scenario, a) for a in aircraft],

@@ -1,0 +1,923 @@
+"""The simulation service: the one owner of the live world.
+
+Owns :class:`SimulationService` and its small helpers (the command object, the event log, the
+scenario catalogue, the real-time pacer and the step meter).  Everything that changes the world —
+REST calls, the 3D viewer's GUI, the runner's own steps — goes through one lock and one ordered
+command queue; readers only ever get the latest immutable :class:`~server.snapshot.Snapshot`.
+
+Threading model
+    * A command is a closure applied at a step boundary, in submission order.  While the runner is
+      playing, the caller queues it, wakes the runner and waits for the result (or the exception);
+      while paused (or with no runner) the caller applies it at once on its own thread, under the
+      same lock.  A command that raises changes nothing (the simulation is checkpointed first).
+    * The runner thread steps in real time x speed (several steps per wake-up when dt is small,
+      never more than ``LAG_LIMIT`` wall seconds behind), or as fast as possible with speed None,
+      releasing the lock between steps.
+    * An exception inside a step restores the pre-step state, pauses the simulation, logs an
+      ``error`` event and shows in the status; the last good snapshot stays readable.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+import traceback
+from collections import deque
+from copy import copy
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from pydantic import ValidationError
+
+from nav_core.engine import Simulation
+from nav_core.field import field_on_grid
+from nav_core.scenario import (MODE_BY_NAME, AircraftSpec, Scenario, ScenarioError, Units, aircraft_rows,
+                               build_simulation, bundled_scenarios, dump_scenario, load_scenario, parse_scenario,
+                               problems_of)
+from nav_core.state import Mode, Status, World, in_world, resolve_class
+
+from .snapshot import Snapshot, build_snapshot
+
+logger = logging.getLogger("nfatc.service")
+
+COMMAND_PICKUP_TIMEOUT = 10.0   # s a caller waits for the runner to take its command
+COMMAND_RUN_TIMEOUT = 600.0     # s a caller waits for a taken command to finish (long manual steps)
+LAG_LIMIT = 1.0                 # wall seconds the runner may fall behind before dropping time
+MAX_BATCH_WALL = 0.1            # s of stepping before the runner re-reads the clock
+IDLE_WAIT = 0.25                # s the paused runner sleeps between looks at its queue
+EVENT_CAPACITY = 100_000        # events kept in memory (oldest dropped first)
+MAX_STEP_COUNT = 10_000
+FIELD_SIZES = (8, 256)
+CONTROLLER_KEYS = ("k", "coop_threshold", "coop_max", "eps", "eps_omega", "k_phi")
+MAX_PRIORITY = 1000
+
+
+# ---------------------------------------------------------------------------- errors
+class NotFoundError(KeyError):
+    """Unknown callsign or scenario (HTTP 404)."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field, self.message = field, message
+
+    def __str__(self) -> str:
+        return self.message
+
+
+class ConflictError(Exception):
+    """The request conflicts with the current state: duplicate, overlap, name taken (HTTP 409)."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field, self.message = field, message
+
+
+class FieldError(ValueError):
+    """Invalid values, each problem naming its field (HTTP 422)."""
+
+    def __init__(self, field: str | None = None, message: str = "", problems: list[dict[str, str]] | None = None):
+        self.problems = problems if problems is not None else [{"field": field or "body", "message": message}]
+        super().__init__("; ".join(f"{p['field']}: {p['message']}" for p in self.problems))
+
+
+class ServiceBusy(RuntimeError):
+    """The runner did not take a command in time (HTTP 503); nothing was changed."""
+
+
+class InjectedFault(RuntimeError):
+    """Raised inside a step by :meth:`SimulationService.inject_fault` (tests)."""
+
+
+# ---------------------------------------------------------------------------- value checks
+def check_speed(value: float | str | None) -> float | None:
+    """A run speed: a finite real-time factor > 0, or None / "max" for as fast as possible."""
+    if value is None or value == "max":
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise FieldError("speed", "must be a number > 0 or 'max'")
+    value = float(value)
+    if not math.isfinite(value) or value <= 0:
+        raise FieldError("speed", "must be a finite number > 0 or 'max'")
+    return value
+
+
+def check_priority(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise FieldError("priority", f"must be an integer 0..{MAX_PRIORITY}")
+    if not 0 <= int(value) <= MAX_PRIORITY:
+        raise FieldError("priority", f"must be in 0..{MAX_PRIORITY}")
+    return int(value)
+
+
+def check_finite(field: str, value: Any, minimum: float | None = None, strict: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise FieldError(field, "must be a number")
+    value = float(value)
+    if not math.isfinite(value):
+        raise FieldError(field, "must be finite")
+    if minimum is not None and (value <= minimum if strict else value < minimum):
+        raise FieldError(field, f"must be {'>' if strict else '>='} {minimum:g}")
+    return value
+
+
+def _number(value: Any) -> float | None:
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+# ---------------------------------------------------------------------------- checkpoints
+def checkpoint_of(sim: Simulation) -> dict[str, Any]:
+    """Copies of every mutable field of a Simulation (to undo a failed step or command)."""
+    saved: dict[str, Any] = {}
+    for f in fields(sim):
+        value = getattr(sim, f.name)
+        if isinstance(value, World):
+            value = value.copy()
+        elif isinstance(value, np.ndarray):
+            value = value.copy()
+        elif isinstance(value, (list, set, dict)):
+            value = copy(value)
+        saved[f.name] = value
+    return saved
+
+
+def restore(sim: Simulation, saved: dict[str, Any]) -> None:
+    for name, value in saved.items():
+        setattr(sim, name, value)
+    if sim.cache is not None:
+        sim.cache.invalidate()
+
+
+# ---------------------------------------------------------------------------- commands
+class Command:
+    """One queued mutation: a closure, its source, and the hand-back of its result or exception."""
+
+    __slots__ = ("name", "apply", "source", "started", "done", "result", "error", "snapshot")
+
+    def __init__(self, name: str, apply: Callable[[], Any], source: str):
+        self.name, self.apply, self.source = name, apply, source
+        self.started = threading.Event()
+        self.done = threading.Event()
+        self.result: Any = None
+        self.error: BaseException | None = None
+        self.snapshot: Snapshot | None = None
+
+
+# ---------------------------------------------------------------------------- event log
+class EventLog:
+    """Append-only, thread-safe event list with a service-wide sequence number (never reset)."""
+
+    def __init__(self, capacity: int = EVENT_CAPACITY):
+        self._lock = threading.Lock()
+        self._events: list[dict[str, Any]] = []
+        self._seq = 0
+        self._capacity = capacity
+
+    @property
+    def last_seq(self) -> int:
+        return self._seq
+
+    def extend(self, events: list[dict[str, Any]]) -> None:
+        with self._lock:
+            for event in events:
+                self._seq += 1
+                event["seq"] = self._seq
+                self._events.append(event)
+            if len(self._events) > self._capacity:
+                del self._events[: len(self._events) - self._capacity + self._capacity // 10]
+
+    def page(self, since: int = 0, kind: str | None = None, limit: int = 100) -> tuple[list[dict[str, Any]], int]:
+        """Events with seq > since (of one type if given), oldest first; and the next ``since``."""
+        with self._lock:
+            if not self._events:
+                return [], self._seq
+            start = max(0, since - self._events[0]["seq"] + 1)
+            out: list[dict[str, Any]] = []
+            for event in self._events[start:]:
+                if kind is None or event["type"] == kind:
+                    out.append(dict(event))
+                    if len(out) >= limit:
+                        return out, event["seq"]
+            return out, self._seq
+
+
+# ---------------------------------------------------------------------------- scenario catalogue
+class ScenarioCatalog:
+    """Bundled scenario files plus uploaded ones (in memory, and as YAML in ``store_dir`` if given)."""
+
+    def __init__(self, store_dir: str | Path | None = None):
+        self._lock = threading.Lock()
+        self._uploaded: dict[str, tuple[Scenario, str]] = {}
+        self._parsed: dict[Path, tuple[float, Scenario]] = {}
+        self.store_dir = Path(store_dir) if store_dir is not None else None
+        if self.store_dir is not None:
+            self.store_dir.mkdir(parents=True, exist_ok=True)
+            for path in sorted(self.store_dir.glob("*.yaml")):
+                try:
+                    self._uploaded[path.stem] = (load_scenario(path), "stored")
+                except ScenarioError as error:
+                    logger.warning("skipping stored scenario %s: %s", path.name, error)
+
+    def _bundled(self, path: Path) -> Scenario:
+        mtime = path.stat().st_mtime
+        cached = self._parsed.get(path)
+        if cached is None or cached[0] != mtime:
+            cached = (mtime, load_scenario(path))
+            self._parsed[path] = cached
+        return cached[1]
+
+    def entries(self) -> list[dict[str, str]]:
+        out = []
+        with self._lock:
+            for name, path in bundled_scenarios().items():
+                try:
+                    out.append({"name": name, "description": self._bundled(path).description, "source": "bundled"})
+                except (ScenarioError, OSError) as error:
+                    logger.debug("bundled scenario %s does not load: %s", name, error)
+            for name, (scenario, source) in sorted(self._uploaded.items()):
+                out.append({"name": name, "description": scenario.description, "source": source})
+        return out
+
+    def names(self) -> list[str]:
+        return [entry["name"] for entry in self.entries()]
+
+    def get(self, name: str) -> Scenario:
+        with self._lock:
+            if name in self._uploaded:
+                return self._uploaded[name][0]
+            path = bundled_scenarios().get(name)
+            if path is not None:
+                return self._bundled(path)
+        raise NotFoundError("scenario", f"no scenario named {name!r}")
+
+    def add(self, scenario: Scenario) -> dict[str, str]:
+        with self._lock:
+            if scenario.name in self._uploaded or scenario.name in bundled_scenarios():
+                raise ConflictError("name", f"a scenario named {scenario.name!r} already exists")
+            source = "uploaded"
+            if self.store_dir is not None:
+                dump_scenario(scenario, self.store_dir / f"{scenario.name}.yaml")
+                source = "stored"
+            self._uploaded[scenario.name] = (scenario, source)
+        return {"name": scenario.name, "description": scenario.description, "source": source}
+
+
+# ---------------------------------------------------------------------------- pacing and measurement
+class Pacer:
+    """Maps wall time to sim time (sim = anchor_sim + (wall - anchor_wall) x speed)."""
+
+    def __init__(self) -> None:
+        self.anchor_wall = time.monotonic()
+        self.anchor_sim = 0.0
+        self.last_clamp = -math.inf
+        self.timeline = 0           # bumped on every re-anchor, so a running batch knows to stop
+
+    def anchor(self, sim_time: float) -> None:
+        self.anchor_wall, self.anchor_sim = time.monotonic(), sim_time
+        self.timeline += 1
+
+    def due(self, sim_time: float, dt: float, speed: float, now: float) -> tuple[int, float]:
+        """(steps due now, wall seconds until the next one is due when none is)."""
+        backlog = self.anchor_sim + (now - self.anchor_wall) * speed - sim_time
+        limit = LAG_LIMIT * speed
+        if backlog > limit + dt:
+            self.anchor_wall, self.anchor_sim = now, sim_time + limit   # drop the excess
+            self.last_clamp = now
+            backlog = limit
+        if backlog + 1e-9 * dt >= dt:
+            return int(math.floor(backlog / dt + 1e-9)), 0.0
+        return 0, (dt - backlog) / speed
+
+
+@dataclass(frozen=True)
+class RunnerStats:
+    step_ms: float | None = None            # moving average of one Simulation.step()
+    us_per_agent_step: float | None = None
+    snapshot_ms: float | None = None        # moving average of building one snapshot
+    steps_per_second: float | None = None   # achieved, over the last few seconds of wall time
+    achieved_rtf: float | None = None       # sim seconds per wall second, same window
+    window: float = 0.0                     # wall seconds the achieved figures cover
+    last_clamp: float = -math.inf           # monotonic time the pacer last dropped time
+
+
+class StepMeter:
+    """Moving averages of step cost and the achieved rate (written by one thread only)."""
+
+    ALPHA = 0.1
+
+    def __init__(self) -> None:
+        self.stats = RunnerStats()
+        self._samples: deque[tuple[float, float, int]] = deque()
+        self._window = 2.0
+
+    def restart(self, dt: float, speed: float | None) -> None:
+        self._samples.clear()
+        self._window = max(2.0, 3.0 * dt / speed) if speed else 2.0
+        self.stats = RunnerStats(step_ms=self.stats.step_ms, us_per_agent_step=self.stats.us_per_agent_step,
+                                 snapshot_ms=self.stats.snapshot_ms, last_clamp=self.stats.last_clamp)
+
+    def record(self, step_s: float, snapshot_s: float, agents: int, sim_time: float, step: int,
+               last_clamp: float) -> None:
+        now = time.monotonic()
+        old = self.stats
+
+        def ema(previous: float | None, value: float) -> float:
+            return value if previous is None else previous + self.ALPHA * (value - previous)
+
+        step_ms = ema(old.step_ms, 1e3 * step_s)
+        self._samples.append((now, sim_time, step))
+        while len(self._samples) > 2 and now - self._samples[1][0] >= self._window:
+            self._samples.popleft()
+        first = self._samples[0]
+        span = now - first[0]
+        rate = rtf = None
+        if span > 0.2:
+            rate, rtf = (step - first[2]) / span, (sim_time - first[1]) / span
+        self.stats = RunnerStats(step_ms=step_ms, us_per_agent_step=1e3 * step_ms / agents if agents else None,
+                                 snapshot_ms=ema(old.snapshot_ms, 1e3 * snapshot_s), steps_per_second=rate,
+                                 achieved_rtf=rtf, window=span, last_clamp=last_clamp)
+
+
+# ---------------------------------------------------------------------------- the service
+class SimulationService:
+    """The one owner of the Simulation.  See the module docstring for the threading model."""
+
+    def __init__(self, scenario: Scenario, speed: float | None = 1.0, paused: bool = False,
+                 store_dir: str | Path | None = None):
+        self._lock = threading.RLock()
+        self._queue: deque[Command] = deque()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._runner_alive = False
+        self.catalog = ScenarioCatalog(store_dir)
+        self._log = EventLog()
+        self._speed = check_speed(speed)
+        self._running = not paused
+        self._error: str | None = None
+        self._fault_countdown: int | None = None
+        self._fault_message = "injected fault"
+        self.before_step: Callable[[Simulation], None] | None = None   # test hook, run before each step
+        self._pacer = Pacer()
+        self._meter = StepMeter()
+        self._version = 0
+        self._snapshot: Snapshot | None = None
+        with self._lock:
+            self._install(build_simulation(scenario), scenario)
+            self._record([{"type": "scenario_loaded", "scenario": scenario.name, "source": "startup"}])
+            self._publish()
+
+    # ------------------------------------------------------------------ reads (no lock)
+    def snapshot(self) -> Snapshot:
+        """The latest consistent snapshot (never mutated; safe to read from any thread)."""
+        return self._snapshot
+
+    @property
+    def version(self) -> int:
+        return self._snapshot.version
+
+    @property
+    def scenario_name(self) -> str:
+        return self._snapshot.scenario
+
+    @property
+    def units(self) -> Units:
+        return self._units
+
+    @property
+    def scenario(self) -> Scenario:
+        """The scenario currently loaded (as loaded: reset returns to it)."""
+        return self._scenario
+
+    def runner_stats(self) -> RunnerStats:
+        return self._meter.stats
+
+    @property
+    def runner_alive(self) -> bool:
+        return self._runner_alive
+
+    # ------------------------------------------------------------------ runner thread
+    def start_runner(self) -> None:
+        with self._lock:
+            if self._runner_alive:
+                return
+            self._stop.clear()
+            self._runner_alive = True
+            self._pacer.anchor(self._sim.world.time)
+            self._meter.restart(self._sim.config.dt, self._speed)
+            self._thread = threading.Thread(target=self._run, name="nfatc-runner", daemon=True)
+            self._thread.start()
+
+    def stop_runner(self, timeout: float = 2.0) -> None:
+        thread = self._thread
+        self._stop.set()
+        self._wake.set()
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout)
+            if thread.is_alive():
+                logger.warning("runner did not stop within %.1f s", timeout)
+        self._thread = None
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self._wake.clear()
+                with self._lock:
+                    self._drain_locked()
+                    running, speed = self._running, self._speed
+                    dt, sim_time, timeline = self._sim.config.dt, self._sim.world.time, self._pacer.timeline
+                if not running:
+                    self._wake.wait(IDLE_WAIT)
+                    continue
+                if speed is None:
+                    with self._lock:
+                        self._drain_locked()
+                        if self._running and self._speed is None:
+                            self._step_locked()
+                    time.sleep(0)          # hand the GIL to the API threads between steps
+                    continue
+                due, wait = self._pacer.due(sim_time, dt, speed, time.monotonic())
+                if due == 0:
+                    self._wake.wait(min(wait, IDLE_WAIT))
+                    continue
+                batch_end = time.monotonic() + MAX_BATCH_WALL
+                for _ in range(due):
+                    with self._lock:
+                        self._drain_locked()
+                        if not self._running or self._speed != speed or self._pacer.timeline != timeline:
+                            break
+                        self._step_locked()
+                    if self._stop.is_set() or time.monotonic() > batch_end:
+                        break
+        except BaseException:       # never leave callers waiting on a dead runner
+            logger.exception("runner thread crashed")
+            raise
+        finally:
+            with self._lock:
+                self._runner_alive = False
+                self._drain_locked()
+
+    # ------------------------------------------------------------------ commands
+    def _submit(self, name: str, apply: Callable[[], Any], source: str = "api",
+                pickup_timeout: float = COMMAND_PICKUP_TIMEOUT) -> tuple[Any, Snapshot]:
+        """Apply ``apply`` at the next step boundary, in order; return (result, snapshot after it)."""
+        command = Command(name, apply, source)
+        with self._lock:
+            inline = not (self._runner_alive and self._running) or threading.current_thread() is self._thread
+            if inline:
+                self._drain_locked()
+                self._apply_locked(command)
+            else:
+                self._queue.append(command)
+                self._wake.set()
+        if not command.done.is_set():
+            if not command.started.wait(pickup_timeout):
+                with self._lock:
+                    if not command.started.is_set():
+                        self._queue.remove(command)
+                        raise ServiceBusy(f"the simulation did not take the {name} command within "
+                                          f"{pickup_timeout:g} s; nothing was changed")
+            if not command.done.wait(COMMAND_RUN_TIMEOUT):
+                raise ServiceBusy(f"the {name} command did not finish within {COMMAND_RUN_TIMEOUT:g} s")
+        if command.error is not None:
+            raise command.error
+        return command.result, command.snapshot
+
+    def _drain_locked(self) -> None:
+        while self._queue:
+            self._apply_locked(self._queue.popleft())
+
+    def _apply_locked(self, command: Command) -> None:
+        command.started.set()
+        sim, sim_time = self._sim, self._sim.world.time
+        saved = checkpoint_of(sim)
+        try:
+            command.result = command.apply()
+        except Exception as error:
+            if self._sim is sim:
+                restore(sim, saved)
+            command.error = error
+        finally:
+            self._collect_events(command.source)
+            if self._sim is not sim or self._sim.world.time != sim_time:
+                self._pacer.anchor(self._sim.world.time)
+                self._meter.restart(self._sim.config.dt, self._speed)
+            command.snapshot = self._publish()
+            command.done.set()
+
+    # ------------------------------------------------------------------ internals (lock held)
+    def _install(self, sim: Simulation, scenario: Scenario) -> None:
+        self._sim = sim
+        self._scenario = scenario
+        self._units = Units(scenario.units)
+        self._error = None
+
+    def _publish(self) -> Snapshot:
+        self._version += 1
+        self._snapshot = build_snapshot(self._sim, version=self._version, running=self._running,
+                                        sim_speed=self._speed, scenario=self._scenario.name, units=self._units,
+                                        error=self._error)
+        return self._snapshot
+
+    def _record(self, events: list[dict[str, Any]]) -> None:
+        """Stamp service events with the clock and add them to the log."""
+        world = self._sim.world
+        for event in events:
+            event.setdefault("t", float(world.time))
+            event.setdefault("step", int(world.step_index))
+        self._log.extend(events)
+
+    def _collect_events(self, source: str | None) -> None:
+        """Move the engine's new events into the service log (the engine keeps none)."""
+        events = self._sim.events
+        if not events:
+            return
+        for event in events:
+            event.pop("seq", None)
+            if source is not None:
+                event.setdefault("source", source)
+        self._log.extend(list(events))
+        events.clear()
+
+    def _step_locked(self) -> bool:
+        """One step on the live simulation; on any exception: undo it, pause, log the error."""
+        sim = self._sim
+        saved = checkpoint_of(sim)
+        started = time.perf_counter()
+        try:
+            if self.before_step is not None:
+                self.before_step(sim)
+            sim.step()
+            if self._fault_countdown is not None:
+                self._fault_countdown -= 1
+                if self._fault_countdown <= 0:
+                    self._fault_countdown = None
+                    raise InjectedFault(self._fault_message)
+        except Exception as error:
+            restore(sim, saved)
+            self._fail(error)
+            return False
+        step_s = time.perf_counter() - started
+        self._collect_events(None)
+        started = time.perf_counter()
+        snapshot = self._publish()
+        self._meter.record(step_s, time.perf_counter() - started, snapshot.size, snapshot.time, snapshot.step,
+                           self._pacer.last_clamp)
+        return True
+
+    def _fail(self, error: Exception) -> None:
+        frames = [f"{Path(frame.filename).name}:{frame.lineno} in {frame.name}"
+                  for frame in traceback.extract_tb(error.__traceback__)[-6:]]
+        message = f"{type(error).__name__}: {error}"
+        logger.error("step %d failed, simulation paused: %s", self._sim.world.step_index + 1, message)
+        self._running = False
+        self._error = message
+        self._sim.events.clear()
+        self._record([{"type": "error", "source": "runner", "message": message, "traceback": frames,
+                       "failed_step": int(self._sim.world.step_index) + 1}])
+        self._publish()
+
+    def _index(self, callsign: str) -> int:
+        try:
+            return self._sim.world.index_of(callsign)
+        except KeyError:
+            raise NotFoundError("callsign", f"no aircraft {callsign!r} in the sector") from None
+
+    def _summary(self, snapshot: Snapshot, **extra: Any) -> dict[str, Any]:
+        return {"step": snapshot.step, "time": snapshot.time, "running": snapshot.running,
+                "speed": "max" if snapshot.sim_speed is None else snapshot.sim_speed,
+                "scenario": snapshot.scenario, "error": snapshot.error, **extra}
+
+    # ------------------------------------------------------------------ run control
+    def play(self, source: str = "api") -> dict[str, Any]:
+        def apply() -> None:
+            self._running = True
+            self._error = None
+            self._pacer.anchor(self._sim.world.time)
+            self._meter.restart(self._sim.config.dt, self._speed)
+            self._wake.set()
+        _, snapshot = self._submit("play", apply, source)
+        return self._summary(snapshot)
+
+    def pause(self, source: str = "api") -> dict[str, Any]:
+        def apply() -> None:
+            self._running = False
+        _, snapshot = self._submit("pause", apply, source)
+        return self._summary(snapshot)
+
+    def set_speed(self, speed: float | str | None, source: str = "api") -> dict[str, Any]:
+        speed = check_speed(speed)
+
+        def apply() -> None:
+            self._speed = speed
+            self._pacer.anchor(self._sim.world.time)
+            self._meter.restart(self._sim.config.dt, speed)
+        _, snapshot = self._submit("set_speed", apply, source)
+        return self._summary(snapshot)
+
+    def step(self, count: int = 1, source: str = "api") -> dict[str, Any]:
+        """Advance ``count`` steps now (also while playing: the runner does them at once)."""
+        if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or not 1 <= count <= MAX_STEP_COUNT:
+            raise FieldError("count", f"must be an integer 1..{MAX_STEP_COUNT}")
+
+        def apply() -> int:
+            self._error = None
+            done = 0
+            for _ in range(int(count)):
+                if not self._step_locked():
+                    break
+                done += 1
+            return done
+        done, snapshot = self._submit("step", apply, source)
+        return self._summary(snapshot, steps_done=done)
+
+    def reset(self, source: str = "api") -> dict[str, Any]:
+        """Back to t = 0 of the scenario currently loaded (as loaded)."""
+        scenario = self._scenario
+        return self._swap(scenario, build_simulation(scenario), None, "reset", source)
+
+    def load(self, scenario: str | Scenario | dict[str, Any], paused: bool | None = None,
+             source: str = "api") -> dict[str, Any]:
+        """Load a scenario by name (bundled or stored), or a Scenario / scenario mapping.
+
+        The run state (playing or paused) is kept unless ``paused`` is given.
+        """
+        if isinstance(scenario, str):
+            scenario = self.get_scenario(scenario)
+        elif isinstance(scenario, dict):
+            scenario = parse_scenario(scenario)
+        elif not isinstance(scenario, Scenario):
+            raise FieldError("scenario", "must be a scenario name or a scenario")
+        return self._swap(scenario, build_simulation(scenario), paused, "scenario_loaded", source)
+
+    def _swap(self, scenario: Scenario, sim: Simulation, paused: bool | None, kind: str,
+              source: str) -> dict[str, Any]:
+        def apply() -> None:
+            self._install(sim, scenario)
+            if paused is not None:
+                self._running = not paused
+            self._record([{"type": kind, "scenario": scenario.name, "source": source}])
+        _, snapshot = self._submit(kind, apply, source)
+        return self._summary(snapshot)
+
+    def configure(self, dt: float | None = None, controller: dict[str, float] | None = None,
+                  source: str = "api") -> dict[str, Any]:
+        """Change the time step and/or controller gains of the running simulation (reset restores them)."""
+        if dt is not None:
+            dt = check_finite("dt", dt, 0.0, strict=True)
+        changes: dict[str, float] = {}
+        for key, value in (controller or {}).items():
+            if key not in CONTROLLER_KEYS:
+                raise FieldError(f"controller.{key}", "unknown key")
+            changes[key] = check_finite(f"controller.{key}", value)
+
+        def apply() -> None:
+            config = self._sim.config
+            try:
+                params = config.params.replace(**changes)
+            except ValueError as error:
+                raise FieldError("controller", str(error)) from None
+            self._sim.config = config.replace(params=params, dt=config.dt if dt is None else dt)
+            self._record([{"type": "config_change", "source": source, "dt": self._sim.config.dt, **changes}])
+        _, snapshot = self._submit("configure", apply, source)
+        return self._summary(snapshot)
+
+    # ------------------------------------------------------------------ fault injection (tests)
+    def inject_fault(self, n_steps_from_now: int = 1, message: str = "injected fault") -> None:
+        """Make the n-th next step raise (after the engine has already changed the world)."""
+        with self._lock:
+            self._fault_countdown = max(1, int(n_steps_from_now))
+            self._fault_message = message
+
+    def clear_fault(self) -> None:
+        with self._lock:
+            self._fault_countdown = None
+            self.before_step = None
+
+    # ------------------------------------------------------------------ aircraft
+    def patch_aircraft(self, callsign: str, priority: int | None = None, mode: str | None = None,
+                       target: tuple[float, float] | dict[str, float] | None = None, speed: float | None = None,
+                       source: str = "api") -> dict[str, Any]:
+        """The operator's lever: reassign class / mode, retarget, change the desired speed.
+
+        priority 0 with no mode is an emergency; a class >= 1 with no mode is normal NF control.
+        Speed in display units.  Returns {"aircraft": detail, "applies_at_step": k}: the change is
+        in the world now and step k is the first step computed with it.  KeyError (NotFoundError)
+        for an unknown callsign, ValueError (FieldError) for a bad value: nothing changed then.
+        """
+        if priority is None and mode is None and target is None and speed is None:
+            raise FieldError("body", "give at least one of priority, mode, target, speed")
+        if priority is not None:
+            priority = check_priority(priority)
+        mode_code = None
+        if mode is not None:
+            if mode not in MODE_BY_NAME:
+                raise FieldError("mode", f"must be one of {', '.join(MODE_BY_NAME)}")
+            mode_code = MODE_BY_NAME[mode]
+        goal = None
+        if target is not None:
+            x, y = (target["x"], target["y"]) if isinstance(target, dict) else target
+            goal = (check_finite("target.x", x), check_finite("target.y", y))
+        if speed is not None:
+            speed = check_finite("speed", speed, 0.0)
+
+        def apply() -> int:
+            index = self._index(callsign)
+            world, params = self._sim.world, self._sim.config.params
+            old = (int(world.priority[index]), Mode(int(world.mode[index])))
+            new_priority = old[0] if priority is None else priority
+            if priority is None and mode_code is not None:
+                new_priority = 0 if mode_code != Mode.NORMAL else old[0]
+                if mode_code == Mode.NORMAL and new_priority == 0:
+                    raise FieldError("priority", "mode normal needs a priority >= 1")
+            try:
+                new = resolve_class(new_priority, mode_code if (mode_code is not None or priority is not None)
+                                    else old[1])
+            except ValueError as error:
+                raise FieldError("mode" if mode_code is not None else "priority", str(error)) from None
+            if goal is not None and math.hypot(*goal) + float(world.radius[index]) >= params.workspace_radius:
+                raise FieldError("target", f"({goal[0]:g}, {goal[1]:g}) is outside the sector "
+                                 f"(|target| + radius must be < {params.workspace_radius:g})")
+            desired = None if speed is None else float(self._units.speed_in(speed))
+            flies = new[1] in (Mode.NORMAL, Mode.EMERGENCY)
+            if flies and desired is not None and desired <= 0:
+                raise FieldError("speed", f"must be > 0 for mode {new[1].name.lower()}")
+            # ---- validated: change the world
+            if new != old:
+                self._sim.set_class(callsign, new[0], new[1], source=source)
+            change: dict[str, Any] = {}
+            if goal is not None:
+                world.target[index] = goal
+                world.start_position[index] = world.position[index]
+                world.target_heading[index] = math.atan2(goal[1] - world.position[index, 1],
+                                                         goal[0] - world.position[index, 0])
+                if world.status[index] == Status.HOLDING and \
+                        math.hypot(goal[0] - world.position[index, 0], goal[1] - world.position[index, 1]) \
+                        > world.arrival_radius[index]:
+                    world.status[index] = Status.ACTIVE
+                    world.arrival_time[index] = np.nan
+                change["target"] = {"x": goal[0], "y": goal[1]}
+            if desired is not None:
+                world.desired_speed[index] = max(desired, 1e-12)
+                change["speed"] = speed
+            if change:
+                self._record([{"type": "aircraft_change", "callsign": callsign, "source": source, **change}])
+            return int(world.step_index) + 1
+        applies_at, snapshot = self._submit("patch_aircraft", apply, source)
+        return {"aircraft": self.aircraft_detail(callsign, snapshot), "applies_at_step": applies_at}
+
+    def spawn_aircraft(self, spec: AircraftSpec | dict[str, Any], source: str = "api") -> dict[str, Any]:
+        """Add one aircraft now (FieldError: invalid / outside the sector; ConflictError: callsign
+        in use or overlapping another entity).  Returns its detail."""
+        if not isinstance(spec, AircraftSpec):
+            try:
+                spec = AircraftSpec.model_validate(spec)
+            except ValidationError as error:
+                raise FieldError(problems=problems_of(error)) from None
+
+        def apply() -> None:
+            params, world = self._sim.config.params, self._sim.world
+            R_w, R_s = params.workspace_radius, params.sensing_radius
+            if math.hypot(spec.x, spec.y) + spec.radius >= R_w:
+                raise FieldError("x", f"({spec.x:g}, {spec.y:g}) is outside the sector "
+                                 f"(|q| + radius must be < sector radius {R_w:g})")
+            if spec.target is not None and math.hypot(spec.target.x, spec.target.y) + spec.radius >= R_w:
+                raise FieldError("target", f"({spec.target.x:g}, {spec.target.y:g}) is outside the sector")
+            if 2 * spec.radius >= R_s:
+                raise FieldError("radius", f"must be < sensing range / 2 ({R_s / 2:g})")
+            present = np.flatnonzero(in_world(world))
+            if np.any(world.callsign[present] == spec.callsign):
+                raise ConflictError("callsign", f"an aircraft {spec.callsign!r} is already in the sector")
+            gap = np.hypot(world.position[present, 0] - spec.x, world.position[present, 1] - spec.y) \
+                - world.radius[present] - spec.radius
+            if gap.size and gap.min() < 0:
+                other = world.callsign[present[int(np.argmin(gap))]]
+                raise ConflictError("x", f"({spec.x:g}, {spec.y:g}) overlaps {other}")
+            self._sim.spawn(aircraft_rows(self._scenario, [spec], spawn_time=world.time))
+        _, snapshot = self._submit("spawn", apply, source)
+        return self.aircraft_detail(spec.callsign, snapshot)
+
+    def remove_aircraft(self, callsign: str, source: str = "api") -> dict[str, Any]:
+        def apply() -> None:
+            self._index(callsign)
+            self._sim.remove(callsign)
+        _, snapshot = self._submit("remove", apply, source)
+        return {"callsign": callsign, "step": snapshot.step}
+
+    def aircraft_detail(self, callsign: str, snapshot: Snapshot | None = None) -> dict[str, Any]:
+        """One aircraft as in GET /api/aircraft/{callsign} (display units, None for NaN)."""
+        snapshot = snapshot or self.snapshot()
+        row = snapshot.row(callsign)
+        if row is None:
+            raise NotFoundError("callsign", f"no aircraft {callsign!r} in the sector")
+        return aircraft_dict(snapshot, row, snapshot.threats_of(row), snapshot.yielding_to(row))
+
+    def aircraft_list(self, priority: int | None = None, mode: str | None = None,
+                      status: str | None = None) -> list[dict[str, Any]]:
+        snapshot = self.snapshot()
+        keep = np.ones(snapshot.size, dtype=bool)
+        if priority is not None:
+            keep &= snapshot.priority == priority
+        if mode is not None:
+            keep &= snapshot.mode == mode
+        if status is not None:
+            keep &= snapshot.status == status
+        rows = np.flatnonzero(keep)
+        if rows.size == 0:
+            return []
+        threats, yielding = snapshot.threat_lists
+        return [aircraft_dict(snapshot, int(row), threats[row], yielding[row]) for row in rows]
+
+    def field(self, callsign: str, size: int = 64) -> dict[str, Any]:
+        """Phi of one aircraft over a size x size grid covering the sector (everyone else fixed)."""
+        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or \
+                not FIELD_SIZES[0] <= size <= FIELD_SIZES[1]:
+            raise FieldError("size", f"must be an integer {FIELD_SIZES[0]}..{FIELD_SIZES[1]}")
+        snapshot = self.snapshot()
+        row = snapshot.row(callsign)
+        if row is None:
+            raise NotFoundError("callsign", f"no aircraft {callsign!r} in the sector")
+        axis = np.linspace(-snapshot.sector_radius, snapshot.sector_radius, int(size))
+        phi = field_on_grid(row, axis, axis, snapshot.position, snapshot.radius, snapshot.priority,
+                            snapshot.target, snapshot.params)
+        values = np.round(phi, 6).tolist()
+        if not np.isfinite(phi).all():
+            values = [[v if math.isfinite(v) else None for v in line] for line in values]
+        grid = np.round(axis, 6).tolist()
+        return {"callsign": callsign, "step": snapshot.step, "size": int(size), "xs": grid, "ys": grid, "phi": values}
+
+    # ------------------------------------------------------------------ events and scenarios
+    def events(self, since: int = 0, type: str | None = None, limit: int = 100) -> list[dict[str, Any]]:
+        return self._log.page(since, type, limit)[0]
+
+    def events_page(self, since: int = 0, type: str | None = None,
+                    limit: int = 100) -> tuple[list[dict[str, Any]], int]:
+        """Events after ``since`` (oldest first) and the ``since`` to ask with next."""
+        return self._log.page(since, type, limit)
+
+    def list_scenarios(self) -> list[str]:
+        return self.catalog.names()
+
+    def scenario_catalog(self) -> list[dict[str, str]]:
+        return self.catalog.entries()
+
+    def get_scenario(self, name: str) -> Scenario:
+        try:
+            return self.catalog.get(name)
+        except NotFoundError:
+            if name == self._scenario.name:
+                return self._scenario
+            raise
+
+    def add_scenario(self, scenario: Scenario | dict[str, Any]) -> dict[str, str]:
+        """Store a new scenario (ScenarioError if invalid, ConflictError if the name exists)."""
+        if not isinstance(scenario, Scenario):
+            scenario = parse_scenario(scenario)
+        return self.catalog.add(scenario)
+
+    # ------------------------------------------------------------------ status
+    def status(self) -> dict[str, Any]:
+        """The body of GET /api/simulation."""
+        snapshot, stats = self.snapshot(), self.runner_stats()
+        running = snapshot.running and self._runner_alive
+        speed = snapshot.sim_speed
+        achieved = stats.achieved_rtf if running else None
+        lagging = bool(running and speed is not None and (
+            time.monotonic() - stats.last_clamp < 2.0
+            or (achieved is not None and stats.window >= 1.5 and achieved < 0.8 * speed)))
+        params = snapshot.params
+        return {
+            **self._summary(snapshot),
+            "version": snapshot.version, "dt": snapshot.dt, "units": snapshot.units,
+            "duration": float(self._scenario.duration) if self._scenario.name == snapshot.scenario else None,
+            "sector_radius": snapshot.sector_radius, "sensing_range": snapshot.sensing_radius,
+            "length_unit": snapshot.length_unit, "speed_unit": snapshot.speed_unit,
+            "aircraft": snapshot.size, "counts": snapshot.counts, "metrics": snapshot.metrics,
+            "controller": {key: getattr(params, key) for key in CONTROLLER_KEYS},
+            "step_cost": {"ms_per_step": stats.step_ms, "us_per_agent_step": stats.us_per_agent_step,
+                          "snapshot_ms": stats.snapshot_ms},
+            "steps_per_second": stats.steps_per_second if running else None,
+            "achieved_rtf": achieved, "lagging": lagging, "runner": self._runner_alive,
+        }
+
+
+def aircraft_dict(snapshot: Snapshot, row: int, threats: list[str], yielding: list[str]) -> dict[str, Any]:
+    """One snapshot row as a JSON-ready dict (display units; None where the value is NaN/inf)."""
+    return {
+        "callsign": str(snapshot.callsign[row]),
+        "x": float(snapshot.position[row, 0]), "y": float(snapshot.position[row, 1]),
+        "heading": float(snapshot.heading[row]), "speed": _number(snapshot.speed[row]),
+        "desired_speed": _number(snapshot.desired_speed[row]),
+        "priority": int(snapshot.priority[row]), "mode": str(snapshot.mode[row]), "status": str(snapshot.status[row]),
+        "radius": float(snapshot.radius[row]),
+        "target": {"x": float(snapshot.target[row, 0]), "y": float(snapshot.target[row, 1])},
+        "phi": _number(snapshot.phi[row]), "distance_to_go": _number(snapshot.distance_to_go[row]),
+        "bound": _number(snapshot.bound[row]), "time_left": _number(snapshot.time_left[row]),
+        "limited_steps": int(snapshot.limited_steps[row]), "in_los": bool(snapshot.in_los[row]),
+        "max_deviation": _number(snapshot.max_deviation[row]),
+        "threats": threats, "yielding": yielding,
+    }

@@ -1,0 +1,223 @@
+"""Immutable, read-only pictures of the simulation, one per step or applied command.
+
+Owns :class:`Snapshot` (the only thing readers — REST handlers, the websocket stream, the 3D viewer —
+ever look at) and :func:`build_snapshot`, which copies the rows currently in the world (status
+active or holding) out of a live :class:`~nav_core.engine.Simulation` into fresh numpy arrays that
+are flagged read-only.  Also owns the run metrics (:func:`run_metrics`), because they are computed
+from the same arrays at the same instant.
+
+Units: positions, radii, targets and distances in the scenario's length unit; headings both as
+internal radians (CCW from +x, ``heading_rad``) and display degrees (``heading``); speeds in display
+units; times in seconds.
+"""
+
+from __future__ import annotations
+
+import time as wallclock
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+
+from nav_core.engine import Simulation
+from nav_core.params import NFParams
+from nav_core.scenario import Units
+from nav_core.state import MODE_NAMES, STATUS_NAMES, Mode, Status, controlled, in_world
+
+MODE_NAME_TABLE = np.array([MODE_NAMES[m] for m in sorted(MODE_NAMES)], dtype=object)
+STATUS_NAME_TABLE = np.array([STATUS_NAMES[s] for s in sorted(STATUS_NAMES)], dtype=object)
+STUCK_SPEED_FRACTION = 0.01   # a controlled aircraft slower than this fraction of u_d, not arrived
+
+
+@dataclass(frozen=True, eq=False)
+class Snapshot:
+    """The world at one step boundary.  Rows = entities in the world; arrays are read-only.
+
+    ``sim_speed`` is the run rate (real-time factor; None = as fast as possible); ``speed`` is the
+    per-aircraft speed array.  ``threat_owner`` / ``threat_other`` index rows of this snapshot: the
+    close threat pairs of the last step (the owner is a controlled aircraft that yields to other).
+    """
+
+    version: int
+    step: int
+    time: float
+    running: bool
+    sim_speed: float | None
+    dt: float
+    units: str
+    scenario: str
+    sector_radius: float
+    sensing_radius: float
+    length_unit: str
+    speed_unit: str
+    callsign: np.ndarray
+    position: np.ndarray
+    heading_rad: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    desired_speed: np.ndarray
+    priority: np.ndarray
+    mode: np.ndarray
+    status: np.ndarray
+    radius: np.ndarray
+    target: np.ndarray
+    phi: np.ndarray
+    in_los: np.ndarray
+    limited_steps: np.ndarray
+    bound: np.ndarray
+    time_left: np.ndarray
+    distance_to_go: np.ndarray
+    max_deviation: np.ndarray
+    threat_owner: np.ndarray
+    threat_other: np.ndarray
+    metrics: dict[str, Any]
+    counts: dict[str, dict[str, int]]
+    params: NFParams
+    error: str | None
+    created: float
+
+    @property
+    def size(self) -> int:
+        return int(self.callsign.shape[0])
+
+    @cached_property
+    def _row_of(self) -> dict[str, int]:
+        return {str(name): index for index, name in enumerate(self.callsign.tolist())}
+
+    def row(self, callsign: str) -> int | None:
+        """Row of a callsign in this snapshot, or None if it is not in the world."""
+        return self._row_of.get(callsign)
+
+    def threats_of(self, row: int) -> list[str]:
+        """Callsigns in the close threat set of the aircraft at ``row`` (those it yields to)."""
+        return self.callsign[self.threat_other[self.threat_owner == row]].tolist()
+
+    def yielding_to(self, row: int) -> list[str]:
+        """Callsigns of the aircraft that have ``row`` in their close threat set (yield to it)."""
+        return self.callsign[self.threat_owner[self.threat_other == row]].tolist()
+
+    @cached_property
+    def threat_lists(self) -> tuple[list[list[str]], list[list[str]]]:
+        """(threats, yielding) per row, for every row at once (grouped, not one scan per row)."""
+        return _group(self.threat_owner, self.threat_other, self.callsign), \
+            _group(self.threat_other, self.threat_owner, self.callsign)
+
+
+def _group(key: np.ndarray, value: np.ndarray, names: np.ndarray) -> list[list[str]]:
+    order = np.argsort(key, kind="stable")
+    bounds = np.searchsorted(key[order], np.arange(names.shape[0] + 1))
+    labels = names[value[order]].tolist()
+    return [labels[bounds[i]:bounds[i + 1]] for i in range(names.shape[0])]
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
+
+
+def run_metrics(sim: Simulation) -> dict[str, Any]:
+    """The run's safety and efficiency figures over every row ever in the world."""
+    world = sim.world
+    bound = sim.bound
+    arrived = np.isfinite(world.arrival_time)
+    ratio = world.arrival_time[arrived] / bound[arrived]
+    ratio = ratio[np.isfinite(ratio)]
+    is_controlled = controlled(world)
+    active = world.status == Status.ACTIVE
+    elapsed = world.time - world.spawn_time
+    distance = np.hypot(world.position[:, 0] - world.target[:, 0], world.position[:, 1] - world.target[:, 1])
+    stuck = is_controlled & active & (np.abs(world.speed) < STUCK_SPEED_FRACTION * world.desired_speed) \
+        & (distance > world.arrival_radius)
+    min_clearance = sim.min_clearance_controlled
+    return {
+        "los_controlled": int(sim.los_events_controlled),
+        "los_uncontrolled": int(sim.los_events_uncontrolled),
+        "min_clearance": float(min_clearance) if np.isfinite(min_clearance) else None,
+        "arrivals": int(arrived.sum()),
+        "worst_arrival_ratio": float(ratio.max()) if ratio.size else None,
+        "limited_steps_total": int(world.limited_steps.sum()),
+        "past_bound": int((is_controlled & active & (elapsed > bound)).sum()),
+        "stuck": int(stuck.sum()),
+    }
+
+
+def _counts(world_status: np.ndarray, priority: np.ndarray, mode: np.ndarray) -> dict[str, dict[str, int]]:
+    by_status = np.bincount(world_status.astype(np.int64), minlength=len(STATUS_NAME_TABLE))
+    classes, class_counts = np.unique(priority, return_counts=True)
+    modes, mode_counts = np.unique(mode, return_counts=True)
+    return {
+        "by_status": {str(STATUS_NAME_TABLE[i]): int(by_status[i]) for i in range(len(STATUS_NAME_TABLE))},
+        "by_class": {str(int(c)): int(n) for c, n in zip(classes, class_counts)},
+        "by_mode": {str(m): int(n) for m, n in zip(modes, mode_counts)},
+    }
+
+
+def build_snapshot(sim: Simulation, *, version: int, running: bool, sim_speed: float | None, scenario: str,
+                   units: Units, error: str | None) -> Snapshot:
+    """Copy the rows in the world out of ``sim`` into a new read-only Snapshot."""
+    world, params = sim.world, sim.config.params
+    rows = np.flatnonzero(in_world(world))
+    row_of = np.full(world.size, -1, dtype=np.int64)
+    row_of[rows] = np.arange(rows.size)
+
+    mode_code = world.mode[rows].astype(np.int64)
+    priority = world.priority[rows].astype(np.int64)
+    is_controlled = controlled(world)[rows]
+    class_zero = priority == 0
+    still = (mode_code == Mode.OBSTACLE) | (mode_code == Mode.MOVING_OBSTACLE)
+    position = world.position[rows]
+    target = world.target[rows]
+    bound = sim.bound[rows]
+    bound = np.where(still, np.nan, bound)
+    elapsed = world.time - world.spawn_time[rows]
+    holding = world.status[rows] == Status.HOLDING
+    used = np.where(holding & np.isfinite(world.arrival_time[rows]), world.arrival_time[rows], elapsed)
+    time_left = np.where(class_zero, np.nan, bound - used)
+    phi = np.where(is_controlled, world.phi[rows], np.nan)
+
+    in_los = np.zeros(rows.size, dtype=bool)
+    if sim.los_pairs:
+        pair_rows = row_of[np.array(sorted(sim.los_pairs), dtype=np.int64).ravel()]
+        in_los[pair_rows[pair_rows >= 0]] = True
+
+    pairs = sim.last_threat_pairs
+    if pairs is not None and pairs.size:
+        owner, other = row_of[pairs.owner], row_of[pairs.other]
+        keep = (owner >= 0) & (other >= 0)
+        threat_owner, threat_other = owner[keep], other[keep]
+    else:
+        threat_owner = threat_other = np.zeros(0, dtype=np.int64)
+
+    heading_rad = world.heading[rows]
+    return Snapshot(
+        version=version, step=int(world.step_index), time=float(world.time), running=running,
+        sim_speed=sim_speed, dt=float(sim.config.dt), units=units.system, scenario=scenario,
+        sector_radius=float(params.workspace_radius), sensing_radius=float(params.sensing_radius),
+        length_unit=units.length_name, speed_unit=units.speed_name,
+        callsign=_frozen(world.callsign[rows]),
+        position=_frozen(position),
+        heading_rad=_frozen(heading_rad),
+        heading=_frozen(np.asarray(units.heading_out(heading_rad), dtype=float)),
+        speed=_frozen(np.asarray(units.speed_out(world.speed[rows]), dtype=float)),
+        desired_speed=_frozen(np.asarray(units.speed_out(world.desired_speed[rows]), dtype=float)),
+        priority=_frozen(priority),
+        mode=_frozen(MODE_NAME_TABLE[mode_code]),
+        status=_frozen(STATUS_NAME_TABLE[world.status[rows].astype(np.int64)]),
+        radius=_frozen(world.radius[rows]),
+        target=_frozen(target),
+        phi=_frozen(phi),
+        in_los=_frozen(in_los),
+        limited_steps=_frozen(world.limited_steps[rows].astype(np.int64)),
+        bound=_frozen(bound),
+        time_left=_frozen(time_left),
+        distance_to_go=_frozen(np.hypot(position[:, 0] - target[:, 0], position[:, 1] - target[:, 1])),
+        max_deviation=_frozen(world.max_deviation[rows]),
+        threat_owner=_frozen(np.ascontiguousarray(threat_owner, dtype=np.int64)),
+        threat_other=_frozen(np.ascontiguousarray(threat_other, dtype=np.int64)),
+        metrics=run_metrics(sim),
+        counts=_counts(world.status, priority, MODE_NAME_TABLE[mode_code]),
+        params=params,
+        error=error,
+        created=wallclock.monotonic(),
+    )

@@ -1,0 +1,811 @@
+"""The live 3D viewer: a viser server that draws the simulation service's snapshots.
+
+Owns :class:`ViserViewer`: its viser server (own port, own thread), the scene (one batched node per
+kind of object), the operator panel, and a daemon push thread.  It only *reads* snapshots
+(``service.snapshot()``) and *sends commands* through the service (the same path as the REST API,
+``source="viewer"``); it never touches the simulated world.
+
+    viewer = ViserViewer(service, host="127.0.0.1", port=8080)
+    viewer.start()            # viser server + push thread; viewer.port is the real port
+    viewer.stats()            # {"push_rate_hz", "last_push_ms", "mean_push_ms", "mode", ...}
+    viewer.stop()
+
+Scene: z up, ground plane z = 0, 1 scene unit = 1 length unit.  Aircraft are one batched mesh
+(a delta-wing arrow oriented by heading, coloured by priority class, magenta in loss of separation);
+obstacles one batched cylinder node; targets one point cloud; trails one line-segments node; the
+selected aircraft gets a selection ring, its sensing ring and lines to its close threat set.  Above
+``MESH_LIMIT`` aircraft the viewer degrades: aircraft become a point cloud, trails are dropped and
+the push rate is lowered.  A push is skipped when ``service.version`` did not change.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from typing import Any, Callable
+
+import numpy as np
+
+from .viewer_scene import (BOUNDARY_COLOR, LOS_COLOR, OBSTACLE_COLOR, OBSTACLE_MODES, SELECT_COLOR, SENSING_COLOR,
+                           THREAT_COLOR, aircraft_mesh, circle_segments, class_colors, cylinder_mesh,
+                           display_size, heading_quaternions, legend_html, phi_rgb, star_segments,
+                           trail_segments)
+
+log = logging.getLogger(__name__)
+
+SPEED_CHOICES = ("0.1", "0.25", "0.5", "1", "2", "5", "10", "50", "max")
+NO_SELECTION = "(none)"
+DROPDOWN_LIMIT = 500          # callsign dropdown only for worlds up to this size (else: type it)
+
+
+def _fmt(value: Any, digits: int = 3, unit: str = "") -> str:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return "–" if value is None else str(value)
+    if math.isnan(v):
+        return "–"
+    if math.isinf(v):
+        return "∞" if v > 0 else "-∞"
+    text = f"{v:.{digits}g}" if abs(v) < 10 ** digits else f"{v:.0f}"
+    return f"{text} {unit}".strip()
+
+
+def _sim_speed(snap) -> float | None:
+    """The real-time factor of a snapshot (None = as fast as possible).  ``speed`` is the per-aircraft
+    array; the clock's factor may be published as ``sim_speed`` / ``speed_factor`` or a scalar ``speed``."""
+    for name in ("sim_speed", "speed_factor", "time_scale"):
+        if hasattr(snap, name):
+            value = getattr(snap, name)
+            break
+    else:
+        value = getattr(snap, "speed", None)
+        if value is not None and np.ndim(value) != 0:
+            return 1.0
+    if value is None or value == "max":
+        return None
+    value = float(value)
+    return None if math.isinf(value) or value <= 0 else value
+
+
+def _error_text(error: BaseException) -> str:
+    if isinstance(error, KeyError):
+        name = error.args[0] if error.args else ""
+        return f"unknown callsign {name}" if isinstance(name, str) and " " not in name else str(name)
+    return str(error) or error.__class__.__name__
+
+
+class ViserViewer:
+    """Live viser view of a simulation service (see the module docstring)."""
+
+    MESH_LIMIT = 2000          # above this many aircraft: point cloud, no trails, lower rate
+    TRAIL_SAMPLES = 20
+
+    def __init__(self, service: Any, host: str = "127.0.0.1", port: int = 8080, *, rate_hz: float = 20.0,
+                 degraded_rate_hz: float = 5.0, panel_hz: float = 2.0, field_hz: float = 1.0,
+                 field_size: int = 64, label: str = "NF-ATC viewer"):
+        self.service = service
+        self.host = host
+        self.requested_port = port
+        self.rate_hz = float(rate_hz)
+        self.degraded_rate_hz = float(degraded_rate_hz)
+        self.panel_period = 1.0 / panel_hz
+        self.field_period = 1.0 / field_hz
+        self.field_size = int(field_size)
+        self.label = label
+        self.server = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._lock = threading.RLock()          # viewer state shared with GUI callbacks
+        self._push_lock = threading.RLock()     # scene mutations: one at a time (thread, callbacks, tests)
+        # statistics
+        self.pushes = 0
+        self.skipped = 0
+        self.errors = 0
+        self.last_push_ms = 0.0
+        self.mean_push_ms = 0.0
+        self.last_error: str | None = None
+        self._push_times: deque[float] = deque(maxlen=256)
+        # scene state
+        self.mode: str | None = None            # "mesh" | "points"
+        self._last_version: int | None = None
+        self._dirty = True
+        self._static_key: tuple | None = None
+        self._sector_radius = 1.0
+        self._aircraft = None
+        self._aircraft_n = -1
+        self._aircraft_rows = np.zeros(0, dtype=np.int64)
+        self.shown_callsigns = np.zeros(0, dtype=object)    # callsign of each aircraft instance
+        self._last_colors: np.ndarray | None = None
+        self._last_scales: np.ndarray | None = None
+        self._obstacles = None
+        self._obstacle_key: tuple | None = None
+        self._obstacle_callsigns = np.zeros(0, dtype=object)
+        self._targets = None
+        self._target_key: tuple | None = None
+        self._trails = None
+        self._trail_hist: np.ndarray | None = None
+        self._trail_valid: np.ndarray | None = None
+        self._trail_cs: np.ndarray | None = None
+        self._trail_last_t = -math.inf
+        self._trail_dt = 1.0
+        self._pushes_since_trail = 0
+        self._alerts = None
+        self._selection = None
+        self._label = None
+        self._field = None
+        # selection and panel
+        self.selected: str | None = None
+        self.field_on = False
+        self._last_panel = 0.0
+        self._last_field = 0.0
+        self._gui: dict[str, Any] = {}
+        self._dropdown_callsigns: tuple[str, ...] = ()
+        self._panel_cache: dict[str, str] = {}
+        self._snap = None
+        self._symbol = 1.0
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def port(self) -> int | None:
+        """The port the viser server really listens on (viser may take the next free one)."""
+        return None if self.server is None else int(self.server.get_port())
+
+    @property
+    def push_rate_hz(self) -> float:
+        """Measured pushes per second over the last ~2 s (0 when idle)."""
+        now = time.perf_counter()
+        times = [t for t in self._push_times if now - t <= 2.0]
+        if len(times) < 2:
+            return 0.0
+        span = max(times[-1] - times[0], 1e-9)
+        if now - times[-1] > 1.0:
+            return 0.0
+        return (len(times) - 1) / span
+
+    def stats(self) -> dict[str, Any]:
+        return {"push_rate_hz": round(self.push_rate_hz, 2), "last_push_ms": round(self.last_push_ms, 3),
+                "mean_push_ms": round(self.mean_push_ms, 3), "pushes": self.pushes, "skipped": self.skipped,
+                "errors": self.errors, "mode": self.mode, "aircraft": int(self.shown_callsigns.size),
+                "clients": 0 if self.server is None else len(self.server.get_clients()),
+                "port": self.port, "last_error": self.last_error}
+
+    def start(self) -> "ViserViewer":
+        import viser
+
+        if self.server is not None:
+            return self
+        self.server = viser.ViserServer(host=self.host, port=self.requested_port, label=self.label, verbose=False)
+        self.server.scene.set_up_direction("+z")
+        self._build_gui()
+        self._stop.clear()
+        try:
+            self.push(force=True)
+        except Exception as error:     # a broken first snapshot must not stop the server from starting
+            self._record_error(error)
+        self._thread = threading.Thread(target=self._run, name="viser-push", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self.server is not None:
+            try:
+                self.server.stop()
+            finally:
+                self.server = None
+
+    def __enter__(self) -> "ViserViewer":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ push loop
+    def _run(self) -> None:
+        next_tick = time.perf_counter()
+        while not self._stop.is_set():
+            try:
+                self.push()
+            except Exception as error:     # never let the thread die
+                self._record_error(error)
+            now = time.perf_counter()
+            try:
+                if now - self._last_panel >= self.panel_period:
+                    self._last_panel = now
+                    self.refresh_panel()
+                if self.field_on and now - self._last_field >= self.field_period:
+                    self._last_field = now
+                    self.refresh_field()
+            except Exception as error:
+                self._record_error(error)
+            period = 1.0 / (self.degraded_rate_hz if self.mode == "points" else self.rate_hz)
+            next_tick += period
+            now = time.perf_counter()
+            if next_tick < now:          # behind: no burst of catch-up pushes
+                next_tick = now
+            self._wake.wait(timeout=next_tick - now)
+            self._wake.clear()
+
+    def _record_error(self, error: BaseException) -> None:
+        self.errors += 1
+        text = f"{error.__class__.__name__}: {error}"
+        if text != self.last_error:
+            log.exception("viewer: %s", text)
+        self.last_error = text
+
+    def push(self, force: bool = False) -> bool:
+        """Draw the latest snapshot; returns False (skipped) when nothing changed since the last push."""
+        if self.server is None:
+            return False
+        with self._push_lock:
+            version = self.service.version
+            with self._lock:
+                dirty = self._dirty
+                self._dirty = False
+            if not force and not dirty and version == self._last_version:
+                self.skipped += 1
+                return False
+            snap = self.service.snapshot()
+            t0 = time.perf_counter()
+            with self.server.atomic():
+                self._update_static(snap)
+                self._update_aircraft(snap)
+                self._update_obstacles(snap)
+                self._update_targets(snap)
+                self._update_trails(snap)
+                self._update_alerts(snap)
+                self._update_selection(snap)
+            cost = (time.perf_counter() - t0) * 1000.0
+            self._last_version = version
+            self.last_push_ms = cost
+            self.mean_push_ms = cost if self.pushes == 0 else 0.9 * self.mean_push_ms + 0.1 * cost
+            self.pushes += 1
+            self._push_times.append(time.perf_counter())
+            self._snap = snap
+            return True
+
+    def request_redraw(self) -> None:
+        with self._lock:
+            self._dirty = True
+        self._wake.set()
+
+    # ------------------------------------------------------------------ scene parts
+    def _update_static(self, snap) -> None:
+        R = float(snap.sector_radius)
+        key = (snap.scenario, R, float(snap.sensing_radius))
+        if key == self._static_key:
+            return
+        first = self._static_key is None
+        self._static_key = key
+        self._sector_radius = R
+        scene = self.server.scene
+        scene.add_grid("/ground", width=2.2 * R, height=2.2 * R, plane="xy", cell_size=R / 10,
+                       section_size=R / 2, cell_color=(38, 48, 60), section_color=(58, 72, 90),
+                       plane_color=(14, 19, 26), plane_opacity=1.0, fade_distance=12 * R,
+                       infinite_grid=False, shadow_opacity=0.0, position=(0.0, 0.0, -0.002 * R))
+        scene.add_line_segments("/boundary", circle_segments(np.zeros(2), R, 180, z=0.004 * R),
+                                BOUNDARY_COLOR, thickness=0.004 * R)
+        camera = self.server.initial_camera
+        camera.up = (0.0, 0.0, 1.0)
+        camera.look_at = (0.0, -0.05 * R, 0.0)
+        camera.position = (0.0, -1.25 * R, 1.55 * R)
+        camera.near = 0.005 * R
+        camera.far = 30.0 * R
+        if not first:           # a new scenario: move the connected clients' cameras too
+            for client in self.server.get_clients().values():
+                try:
+                    client.camera.look_at = (0.0, -0.05 * R, 0.0)
+                    client.camera.position = (0.0, -1.25 * R, 1.55 * R)
+                except Exception:
+                    pass
+        # everything drawn from the old scenario goes
+        for name in ("_aircraft", "_obstacles", "_targets", "_trails", "_alerts", "_selection", "_label", "_field"):
+            handle = getattr(self, name)
+            if handle is not None:
+                try:
+                    handle.remove()
+                except Exception:
+                    pass
+                setattr(self, name, None)
+        self.mode = None
+        self._aircraft_n = -1
+        self._obstacle_key = None
+        self._target_key = None
+        self._trail_hist = self._trail_valid = self._trail_cs = None
+        self._trail_last_t = -math.inf
+        self._last_colors = self._last_scales = None
+        speed = np.abs(np.atleast_1d(np.asarray(snap.speed, dtype=float)))
+        if str(getattr(snap, "speed_unit", "")) == "kt":       # display knots -> nm per second
+            speed = speed / 3600.0
+        moving = speed[np.isfinite(speed) & (speed > 0)]
+        size = float(np.median(display_size(snap.radius, R))) if len(snap.radius) else 0.02 * R
+        typical = float(np.median(moving)) if moving.size else 0.0
+        self._trail_dt = max(float(snap.dt), 0.8 * size / typical) if typical > 0 else 20 * float(snap.dt)
+        self._symbol = size
+
+    def _split(self, snap) -> tuple[np.ndarray, np.ndarray]:
+        obstacle = np.isin(np.asarray(snap.mode, dtype=object), OBSTACLE_MODES)
+        return np.flatnonzero(~obstacle), np.flatnonzero(obstacle)
+
+    def _update_aircraft(self, snap) -> None:
+        rows, _ = self._split(snap)
+        self._aircraft_rows = rows
+        n = rows.size
+        mode = "points" if n > self.MESH_LIMIT else "mesh"
+        R = self._sector_radius
+        pos2 = np.asarray(snap.position, dtype=np.float64)[rows]
+        scales = display_size(np.asarray(snap.radius)[rows], R)
+        holding = np.asarray(snap.status, dtype=object)[rows] == "holding"
+        colors = class_colors(np.asarray(snap.priority)[rows], np.asarray(snap.in_los, dtype=bool)[rows], holding)
+        positions = np.empty((n, 3), dtype=np.float32)
+        positions[:, :2] = pos2
+        self.shown_callsigns = np.asarray(snap.callsign, dtype=object)[rows]
+        scene = self.server.scene
+        if mode != self.mode or n != self._aircraft_n:
+            if self._aircraft is not None:
+                self._aircraft.remove()
+            if mode == "mesh":
+                positions[:, 2] = 0.08 * scales
+                vertices, faces = aircraft_mesh()
+                self._aircraft = scene.add_batched_meshes_simple(
+                    "/aircraft", vertices, faces, batched_wxyzs=heading_quaternions(np.asarray(snap.heading_rad)[rows]),
+                    batched_positions=positions, batched_scales=scales, batched_colors=colors, lod="off",
+                    cast_shadow=False, receive_shadow=False, side="double", flat_shading=True)
+                self._aircraft.on_click(self._on_aircraft_click)
+            else:
+                positions[:, 2] = 0.01 * R
+                self._aircraft = scene.add_point_cloud(
+                    "/aircraft", positions, colors, point_size=float(2.0 * np.median(scales)) if n else 1.0,
+                    point_shape="circle", precision="float32", point_shading="flat")
+            self.mode, self._aircraft_n = mode, n
+            self._last_colors, self._last_scales = colors, scales
+            return
+        if mode == "mesh":
+            positions[:, 2] = 0.08 * scales
+            self._aircraft.batched_positions = positions
+            self._aircraft.batched_wxyzs = heading_quaternions(np.asarray(snap.heading_rad)[rows])
+            if self._last_scales is None or not np.array_equal(scales, self._last_scales):
+                self._aircraft.batched_scales = scales
+                self._last_scales = scales
+            if self._last_colors is None or not np.array_equal(colors, self._last_colors):
+                self._aircraft.batched_colors = colors
+                self._last_colors = colors
+        else:
+            positions[:, 2] = 0.01 * R
+            self._aircraft.points = positions
+            if self._last_colors is None or not np.array_equal(colors, self._last_colors):
+                self._aircraft.colors = colors
+                self._last_colors = colors
+
+    def _update_obstacles(self, snap) -> None:
+        _, rows = self._split(snap)
+        self._obstacle_callsigns = np.asarray(snap.callsign, dtype=object)[rows]
+        R = self._sector_radius
+        radius = np.asarray(snap.radius, dtype=np.float64)[rows]
+        positions = np.zeros((rows.size, 3), dtype=np.float32)
+        positions[:, :2] = np.asarray(snap.position, dtype=np.float64)[rows]
+        key = (rows.size, radius.tobytes())
+        if rows.size == 0:
+            if self._obstacles is not None:
+                self._obstacles.remove()
+                self._obstacles = None
+            self._obstacle_key = key
+            return
+        if key != self._obstacle_key or self._obstacles is None:
+            if self._obstacles is not None:
+                self._obstacles.remove()
+            height = np.maximum(0.6 * radius, 0.01 * R)
+            scales = np.column_stack([radius, radius, height]).astype(np.float32)
+            vertices, faces = cylinder_mesh()
+            self._obstacles = self.server.scene.add_batched_meshes_simple(
+                "/obstacles", vertices, faces, batched_wxyzs=np.tile(np.float32([1, 0, 0, 0]), (rows.size, 1)),
+                batched_positions=positions, batched_scales=scales, batched_colors=OBSTACLE_COLOR, lod="off",
+                cast_shadow=False, receive_shadow=False, opacity=0.85)
+            self._obstacles.on_click(self._on_obstacle_click)
+            self._obstacle_key = key
+        else:
+            self._obstacles.batched_positions = positions
+
+    def _update_targets(self, snap) -> None:
+        rows, _ = self._split(snap)
+        flying = np.isin(np.asarray(snap.mode, dtype=object)[rows], ("normal", "emergency"))
+        rows = rows[flying]
+        target = np.asarray(snap.target, dtype=np.float64)[rows]
+        priority = np.asarray(snap.priority)[rows]
+        key = (target.tobytes(), priority.tobytes())
+        if key == self._target_key:
+            return
+        self._target_key = key
+        if self._targets is not None:
+            self._targets.remove()
+            self._targets = None
+        if rows.size == 0:
+            return
+        points = np.zeros((rows.size, 3), dtype=np.float32)
+        points[:, :2] = target
+        points[:, 2] = 0.003 * self._sector_radius
+        colors = (class_colors(priority).astype(np.float32) * 0.8).astype(np.uint8)
+        self._targets = self.server.scene.add_point_cloud(
+            "/targets", points, colors, point_size=float(0.9 * self._symbol), point_shape="diamond",
+            precision="float32", point_shading="flat")
+
+    def _update_trails(self, snap) -> None:
+        if self.mode != "mesh":
+            if self._trails is not None:
+                self._trails.remove()
+                self._trails = None
+            self._trail_hist = self._trail_valid = self._trail_cs = None
+            return
+        self._pushes_since_trail += 1
+        t = float(snap.time)
+        if t < self._trail_last_t:                     # the clock went back (reset)
+            self._trail_hist = None
+            self._trail_last_t = -math.inf
+        if t - self._trail_last_t < self._trail_dt or self._pushes_since_trail < 3:
+            return
+        self._trail_last_t = t
+        self._pushes_since_trail = 0
+        cs = self.shown_callsigns
+        pos = np.asarray(snap.position, dtype=np.float32)[self._aircraft_rows]
+        K = self.TRAIL_SAMPLES
+        if self._trail_hist is None:
+            self._trail_hist = np.zeros((0, cs.size, 2), dtype=np.float32)
+            self._trail_valid = np.zeros((0, cs.size), dtype=bool)
+            self._trail_cs = cs
+        elif not (cs is self._trail_cs or np.array_equal(cs, self._trail_cs)):
+            # the row layout changed (exits / spawns): carry trails over by callsign
+            old_index = {c: i for i, c in enumerate(self._trail_cs)}
+            new_i = [i for i, c in enumerate(cs) if c in old_index]
+            old_i = [old_index[cs[i]] for i in new_i]
+            hist = np.zeros((self._trail_hist.shape[0], cs.size, 2), dtype=np.float32)
+            valid = np.zeros((self._trail_hist.shape[0], cs.size), dtype=bool)
+            hist[:, new_i] = self._trail_hist[:, old_i]
+            valid[:, new_i] = self._trail_valid[:, old_i]
+            self._trail_hist, self._trail_valid, self._trail_cs = hist, valid, cs
+        self._trail_hist = np.concatenate([self._trail_hist, pos[None]], axis=0)[-K:]
+        self._trail_valid = np.concatenate([self._trail_valid, np.ones((1, cs.size), dtype=bool)], axis=0)[-K:]
+        segments = trail_segments(self._trail_hist, self._trail_valid, z=0.002 * self._sector_radius)
+        if segments.shape[0] == 0:
+            return
+        if self._trails is not None:
+            self._trails.remove()
+        self._trails = self.server.scene.add_line_segments(
+            "/trails", segments, (110, 140, 170), thickness=1.2, thickness_units="screen")
+
+    def _update_alerts(self, snap) -> None:
+        in_los = np.flatnonzero(np.asarray(snap.in_los, dtype=bool))
+        if in_los.size == 0:
+            if self._alerts is not None:
+                self._alerts.visible = False
+            return
+        R = self._sector_radius
+        pos = np.asarray(snap.position, dtype=np.float64)[in_los]
+        ring = display_size(np.asarray(snap.radius)[in_los], R) * 1.6
+        segments = circle_segments(pos, ring, 24, z=0.01 * R)
+        if self._alerts is not None:
+            self._alerts.remove()
+        self._alerts = self.server.scene.add_line_segments("/alerts", segments, LOS_COLOR, thickness=2.5,
+                                                           thickness_units="screen")
+
+    def _update_selection(self, snap) -> None:
+        with self._lock:
+            callsign = self.selected
+        row = None if callsign is None else snap.row(callsign)
+        if row is None:
+            for handle in (self._selection, self._label):
+                if handle is not None:
+                    handle.visible = False
+            return
+        R = self._sector_radius
+        q = np.asarray(snap.position, dtype=np.float64)[row]
+        size = float(display_size(np.asarray(snap.radius)[row:row + 1], R)[0])
+        owner, other = np.asarray(snap.threat_owner), np.asarray(snap.threat_other)
+        threats = other[owner == row] if owner.size else np.zeros(0, dtype=np.int64)
+        parts = [circle_segments(q, 1.7 * size, 32, z=0.012 * R),
+                 circle_segments(q, float(snap.sensing_radius), 96, z=0.006 * R),
+                 star_segments(q, np.asarray(snap.position, dtype=np.float64)[threats], z=0.01 * R)]
+        colors = [np.broadcast_to(np.uint8(c), (p.shape[0], 2, 3))
+                  for p, c in zip(parts, (SELECT_COLOR, SENSING_COLOR, THREAT_COLOR))]
+        segments = np.concatenate(parts)
+        color = np.ascontiguousarray(np.concatenate(colors))
+        if self._selection is not None:
+            self._selection.remove()
+        self._selection = self.server.scene.add_line_segments("/selection", segments, color, thickness=2.0,
+                                                              thickness_units="screen")
+        text = f"{callsign}  c{int(np.asarray(snap.priority)[row])}"
+        position = (float(q[0]), float(q[1]), 0.05 * R)
+        if self._label is None or self._label.text != text:
+            if self._label is not None:
+                self._label.remove()
+            self._label = self.server.scene.add_label("/selection_label", text, position=position,
+                                                      anchor="bottom-left", font_screen_scale=0.9)
+        else:
+            self._label.position = position
+            self._label.visible = True
+
+    # ------------------------------------------------------------------ heat map
+    def refresh_field(self) -> None:
+        with self._push_lock:
+            self._refresh_field()
+
+    def _refresh_field(self) -> None:
+        with self._lock:
+            callsign, on = self.selected, self.field_on
+        if not on or callsign is None:
+            if self._field is not None:
+                self._field.visible = False
+            return
+        try:
+            grid = self.service.field(callsign, size=self.field_size)
+        except (KeyError, ValueError) as error:
+            self._set_panel("field", f"Phi map: {_error_text(error)}")
+            if self._field is not None:
+                self._field.visible = False
+            return
+        xs, ys = np.asarray(grid["xs"], dtype=float), np.asarray(grid["ys"], dtype=float)
+        phi = np.asarray(grid["phi"], dtype=float)
+        if phi.ndim != 2 or xs.size < 2 or ys.size < 2:
+            return
+        dx, dy = (xs[-1] - xs[0]) / (xs.size - 1), (ys[-1] - ys[0]) / (ys.size - 1)
+        if ys[0] > ys[-1]:
+            phi = phi[::-1]
+        if xs[0] > xs[-1]:
+            phi = phi[:, ::-1]
+        rgb = phi_rgb(phi[::-1])            # image row 0 = the top = largest y
+        width, height = abs(xs[-1] - xs[0]) + abs(dx), abs(ys[-1] - ys[0]) + abs(dy)
+        center = (float(xs.mean()), float(ys.mean()), 0.001 * self._sector_radius)
+        self._field = self.server.scene.add_image("/phi_field", rgb, width, height, format="png",
+                                                  position=center, cast_shadow=False, receive_shadow=False)
+        finite = phi[np.isfinite(phi)]
+        self._set_panel("field", f"Phi map of **{callsign}**: {phi.shape[1]}×{phi.shape[0]} cells, "
+                                 f"min {_fmt(finite.min() if finite.size else float('nan'))}")
+
+    # ------------------------------------------------------------------ selection (also used by tests)
+    def select(self, callsign: str | None) -> None:
+        callsign = None if callsign in (None, "", NO_SELECTION) else str(callsign)
+        with self._lock:
+            self.selected = callsign
+            self._last_field = 0.0
+        dropdown = self._gui.get("callsign")
+        if dropdown is not None:
+            value = callsign if callsign in dropdown.options else NO_SELECTION
+            if dropdown.value != value:
+                dropdown.value = value
+        if callsign is not None:
+            try:
+                detail = self.service.aircraft_detail(callsign)
+                if self._gui.get("priority") is not None:
+                    self._gui["priority"].value = int(detail.get("priority", 1))
+            except (KeyError, ValueError):
+                pass
+        self._last_panel = 0.0
+        self.request_redraw()
+
+    def select_instance(self, index: int | None) -> str | None:
+        """Select the aircraft drawn as instance ``index`` of the batched mesh (a click)."""
+        if index is None or not 0 <= int(index) < self.shown_callsigns.size:
+            return None
+        callsign = str(self.shown_callsigns[int(index)])
+        self.select(callsign)
+        return callsign
+
+    def _on_aircraft_click(self, event) -> None:
+        self._guarded(event, "select", lambda: self.select_instance(event.instance_index))
+
+    def _on_obstacle_click(self, event) -> None:
+        def pick():
+            index = event.instance_index
+            if index is not None and 0 <= index < self._obstacle_callsigns.size:
+                self.select(str(self._obstacle_callsigns[index]))
+        self._guarded(event, "select", pick)
+
+    # ------------------------------------------------------------------ commands (through the service)
+    def set_priority(self, priority: int, callsign: str | None = None) -> dict:
+        callsign = callsign or self.selected
+        if callsign is None:
+            raise ValueError("no aircraft selected")
+        result = self.service.patch_aircraft(callsign, priority=int(priority), source="viewer")
+        self.request_redraw()
+        self._last_panel = 0.0
+        return result
+
+    def declare_emergency(self, callsign: str | None = None) -> dict:
+        callsign = callsign or self.selected
+        if callsign is None:
+            raise ValueError("no aircraft selected")
+        result = self.service.patch_aircraft(callsign, priority=0, mode="emergency", source="viewer")
+        self.request_redraw()
+        self._last_panel = 0.0
+        return result
+
+    def notify(self, title: str, body: str, client=None, error: bool = True) -> None:
+        """A viser notification to one client (or every client) and the panel's message line."""
+        self._set_panel("message", f"**{title}:** {body}" if body else "")
+        if self.server is None:
+            return
+        clients = [client] if client is not None else list(self.server.get_clients().values())
+        for c in clients:
+            try:
+                c.add_notification(title, body, auto_close_seconds=6.0, color="red" if error else "blue")
+            except Exception:
+                pass
+
+    def _guarded(self, event, what: str, action: Callable[[], Any]) -> Any:
+        """Run a GUI action; service errors become a notification, never an exception in viser's pool."""
+        client = getattr(event, "client", None)
+        try:
+            result = action()
+        except (KeyError, ValueError) as error:
+            self.notify(f"{what} refused", _error_text(error), client)
+            return None
+        except Exception as error:          # noqa: BLE001 - reported, not raised
+            self._record_error(error)
+            self.notify(f"{what} failed", _error_text(error), client)
+            return None
+        self._set_panel("message", "")
+        return result
+
+    # ------------------------------------------------------------------ panel
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        try:
+            gui.configure_theme(dark_mode=True, show_share_button=False, control_width="medium",
+                                brand_color=(60, 135, 255))
+        except TypeError:
+            gui.configure_theme(dark_mode=True)
+        g = self._gui
+        with gui.add_folder("Simulation"):
+            g["status"] = gui.add_markdown("…")
+            g["metrics"] = gui.add_markdown("")
+            try:
+                scenarios = list(self.service.list_scenarios()) or [str(self.service.scenario_name)]
+            except Exception:
+                scenarios = [str(getattr(self.service, "scenario_name", "scenario"))]
+            current = str(getattr(self.service, "scenario_name", scenarios[0]))
+            if current not in scenarios:
+                scenarios.append(current)
+            g["scenario"] = gui.add_dropdown("Scenario", scenarios, initial_value=current)
+            g["load"] = gui.add_button("Load scenario", icon=None)
+            g["clock"] = gui.add_button_group("Clock", ("Play", "Pause", "Step", "Reset"))
+            g["speed"] = gui.add_dropdown("Speed", SPEED_CHOICES, initial_value="1")
+        with gui.add_folder("Selected aircraft"):
+            g["callsign"] = gui.add_dropdown("Callsign", (NO_SELECTION,), initial_value=NO_SELECTION)
+            g["callsign_text"] = gui.add_text("Find", "", hint="type a callsign and press enter")
+            g["selected"] = gui.add_markdown("Click an aircraft or pick its callsign.")
+            g["priority"] = gui.add_number("Class", 1, min=0, max=1000, step=1)
+            g["apply"] = gui.add_button("Set class")
+            g["emergency"] = gui.add_button("Declare emergency", color="red")
+            g["field_on"] = gui.add_checkbox("Phi heat map", False, hint="the selected aircraft's field (paper Fig. 4)")
+            g["field"] = gui.add_markdown("")
+        g["message"] = gui.add_markdown("")
+        with gui.add_folder("Legend", expand_by_default=True):
+            gui.add_html(legend_html())
+        with gui.add_folder("Viewer", expand_by_default=False):
+            g["perf"] = gui.add_markdown("")
+
+        g["load"].on_click(lambda e: self._guarded(e, "load", lambda: self._load(g["scenario"].value)))
+        g["clock"].on_click(lambda e: self._guarded(e, e.target.value.lower(), lambda: self._clock(e.target.value)))
+        g["speed"].on_update(lambda e: e.client is not None and self._guarded(
+            e, "speed", lambda: self.service.set_speed(None if e.target.value == "max" else float(e.target.value))))
+        g["callsign"].on_update(lambda e: e.client is not None and self._guarded(
+            e, "select", lambda: self.select(e.target.value)))
+        g["callsign_text"].on_update(lambda e: e.client is not None and self._guarded(
+            e, "select", lambda: self._find(e.target.value)))
+        g["apply"].on_click(lambda e: self._guarded(e, "set class", lambda: self.set_priority(int(g["priority"].value))))
+        g["emergency"].on_click(lambda e: self._guarded(e, "emergency", self.declare_emergency))
+        g["field_on"].on_update(lambda e: self._toggle_field(bool(e.target.value)))
+
+    def _toggle_field(self, on: bool) -> None:
+        with self._lock:
+            self.field_on = on
+            self._last_field = 0.0
+        if not on:
+            with self._push_lock:
+                if self._field is not None:
+                    self._field.visible = False
+            self._set_panel("field", "")
+        self._wake.set()
+
+    def _find(self, text: str) -> None:
+        text = text.strip()
+        if not text:
+            return
+        try:
+            detail = self.service.aircraft_detail(text)
+        except KeyError:                 # typing in progress: no notification per keystroke
+            self._set_panel("selected", f"no aircraft **{text}** in the sector")
+            return
+        self.select(str(detail.get("callsign", text)))
+
+    def _load(self, name: str) -> None:
+        self.service.load(name)
+        self.select(None)
+        self.request_redraw()
+
+    def _clock(self, what: str) -> None:
+        action = {"Play": self.service.play, "Pause": self.service.pause,
+                  "Step": lambda: self.service.step(1), "Reset": self.service.reset}[what]
+        action()
+        self.request_redraw()
+
+    def _set_panel(self, key: str, content: str) -> None:
+        handle = self._gui.get(key)
+        if handle is None or self._panel_cache.get(key) == content:
+            return
+        self._panel_cache[key] = content
+        handle.content = content
+
+    def refresh_panel(self) -> None:
+        """Sim time, metrics, the selected aircraft's detail and the viewer's own figures (~2 Hz)."""
+        if self.server is None:
+            return
+        snap = getattr(self, "_snap", None) or self.service.snapshot()
+        metrics = dict(getattr(snap, "metrics", {}) or {})
+        speed = _sim_speed(snap)
+        speed_text = "max" if speed is None else f"{speed:g}×"
+        state = "running" if snap.running else "paused"
+        status = f"**t = {_fmt(snap.time, 5)} s** · {state} · speed {speed_text} · {snap.scenario}"
+        if getattr(snap, "error", None):
+            status += f"\n\n⚠ **{snap.error}**"
+        self._set_panel("status", status)
+        unit = getattr(snap, "length_unit", "")
+        n = len(snap.callsign)
+        self._set_panel("metrics", " · ".join([
+            f"LoS: **{metrics.get('los_controlled', '–')}**",
+            f"min clearance: **{_fmt(metrics.get('min_clearance'), 3, unit)}**",
+            f"arrivals: **{metrics.get('arrivals', '–')}**", f"entities: {n}"]))
+        # the speed dropdown follows the service (without calling set_speed back)
+        choice = "max" if speed_text == "max" else next((c for c in SPEED_CHOICES if c != "max" and
+                                                          abs(float(c) - float(speed)) < 1e-9), None)
+        if choice is not None and self._gui["speed"].value != choice:
+            self._gui["speed"].value = choice
+        scenario = str(snap.scenario)
+        if scenario in self._gui["scenario"].options and self._gui["scenario"].value != scenario \
+                and self._panel_cache.get("_scenario") != scenario:
+            self._gui["scenario"].value = scenario
+        self._panel_cache["_scenario"] = scenario
+        # callsign dropdown (small worlds only)
+        callsigns = tuple(sorted(str(c) for c in snap.callsign)) if n <= DROPDOWN_LIMIT else ()
+        if callsigns != self._dropdown_callsigns:
+            self._dropdown_callsigns = callsigns
+            dropdown = self._gui["callsign"]
+            dropdown.options = (NO_SELECTION,) + callsigns
+            value = self.selected if self.selected in callsigns else NO_SELECTION
+            if dropdown.value != value:
+                dropdown.value = value
+        self._set_panel("selected", self._selected_text())
+        self._set_panel("perf", f"{self.mode or '–'} · push {self.push_rate_hz:.1f} Hz · "
+                                f"last {self.last_push_ms:.2f} ms · mean {self.mean_push_ms:.2f} ms · "
+                                f"clients {len(self.server.get_clients())}")
+
+    def _selected_text(self) -> str:
+        callsign = self.selected
+        if callsign is None:
+            return "Click an aircraft or pick its callsign."
+        try:
+            d = self.service.aircraft_detail(callsign)
+        except KeyError:
+            return f"**{callsign}** is no longer in the sector."
+        except ValueError as error:
+            return f"**{callsign}**: {_error_text(error)}"
+        threats = d.get("threats") or []
+        yielding = d.get("yielding") or []
+        lines = [f"**{d.get('callsign', callsign)}** · class **{d.get('priority', '–')}** · {d.get('mode', '–')} "
+                 f"· {d.get('status', '–')}",
+                 f"Phi **{_fmt(d.get('phi'), 3)}** · bound {_fmt(d.get('bound'), 4, 's')} · "
+                 f"time left {_fmt(d.get('time_left'), 4, 's')}",
+                 f"threats ({len(threats)}): {', '.join(map(str, threats[:8])) or '–'}"
+                 + (" …" if len(threats) > 8 else "")]
+        if yielding:
+            lines.append(f"yielded to by ({len(yielding)}): {', '.join(map(str, yielding[:8]))}"
+                         + (" …" if len(yielding) > 8 else ""))
+        return "\n\n".join(lines)
