@@ -29,9 +29,9 @@ def _fail(message: str) -> int:
 class ProgressBar:
     """A one-line bar on stderr, redrawn at most 10 times a second (silent when not a terminal)."""
 
-    def __init__(self, total: float, stream: TextIO = sys.stderr, enabled: bool = True):
-        self.total, self.stream = total, stream
-        self.enabled = enabled and stream.isatty()
+    def __init__(self, total: float, stream: TextIO | None = None, enabled: bool = True):
+        self.total, self.stream = total, stream if stream is not None else sys.stderr
+        self.enabled = enabled and self.stream.isatty()
         self.last = 0.0
 
     def __call__(self, now: float, end: float) -> None:
@@ -55,7 +55,8 @@ def _fmt(value: Any, spec: str = ".3g") -> str:
     return format(value, spec) if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
 
 
-def print_summary(result: dict[str, Any], units: Units, stream: TextIO = sys.stdout) -> None:
+def print_summary(result: dict[str, Any], units: Units, stream: TextIO | None = None) -> None:
+    stream = stream if stream is not None else sys.stdout
     rows = [
         ("scenario", result["scenario"]),
         ("aircraft (controlled)", f"{result['aircraft_count']} ({result['controlled_count']})"),
