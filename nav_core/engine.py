@@ -28,13 +28,15 @@ from typing import Any, Callable
 import numpy as np
 
 from . import control
-from .field import _segment_sum, field_kernel
-from .neighbours import NeighbourCache, PairList, directed_threats
+from .field import _segment_sum, field_kernel_xy, field_rate
+from .neighbours import DirectedCandidates, NeighbourCache, PairList, directed_candidates, rows_and_slots
 from .params import StepConfig
 from .state import (MODE_NAMES, Mode, Profile, Status, World, concat, controlled, in_world,
                     resolve_class)
 
-COMPLEX_STEP = 1e-20   # h of the complex-step derivative of the gradient along the motion
+
+
+PAIR_KEY = np.int64(1) << 32   # LoS pair (i, j), i < j, is remembered as i * PAIR_KEY + j
 
 
 @dataclass
@@ -55,6 +57,11 @@ class StepReport:
     pairs: int
     limited: int
     new_events: int
+
+
+def _finite_or_none(value: float) -> float | None:
+    value = float(value)
+    return value if np.isfinite(value) else None
 
 
 def time_bound(desired_speed: np.ndarray, eps: float) -> np.ndarray:
@@ -82,25 +89,29 @@ class NFInputs:
     demand: np.ndarray
 
 
-def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList, delta: np.ndarray,
-              radius_sum: np.ndarray, J: np.ndarray, sensed_velocity: np.ndarray, config: StepConfig) -> NFInputs:
+def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
+              delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
+              sensed_velocity: np.ndarray, config: StepConfig) -> NFInputs:
     """u_i and w_i of the controlled rows (spec "Control"), with the motion limits applied.
 
     rows: world rows of the controlled agents; owner_row: per pair, the owner's index into rows;
-    delta = q_i - q_j and radius_sum = r_i + r_j per pair; J = J_i of the rows; sensed_velocity: v_j
-    of every world row (last inputs at current headings).
+    delta = (dx, dy) = q_i - q_j and radius_sum = r_i + r_j per pair; J = J_i of the rows;
+    sensed_velocity: v_j of every world row (last inputs at current headings).
     """
     params, limits = config.params, config.limits
     position, heading = world.position, world.heading
     q, target = position[rows], world.target[rows]
-    field = field_kernel(q, target, world.radius[rows], owner_row, pairs.slot, pairs.width, delta, radius_sum, params)
+    qx, qy = np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1])
+    dx, dy = delta
+    field = field_kernel_xy(qx, qy, np.ascontiguousarray(target[:, 0]), np.ascontiguousarray(target[:, 1]),
+                            world.radius[rows], owner_row, pairs.slot, pairs.width, dx, dy, radius_sum, params)
     grad = field.grad
-    P = np.einsum("ij,ij->i", J, grad)                                   # P_i = J_i . grad_i
+    P = J[:, 0] * grad[:, 0] + J[:, 1] * grad[:, 1]                      # P_i = J_i . grad_i
     # dPhi_i/dt = sum_j (dPhi_i/dq_j) . v_j over the close threat set
-    phi_dot_others = _segment_sum(np.einsum("ij,ij->i", field.grad_other, sensed_velocity[pairs.other]),
-                                  owner_row, rows.size)
+    vjx, vjy = sensed_velocity[pairs.other, 0], sensed_velocity[pairs.other, 1]
+    phi_dot_others = _segment_sum(field.grad_other_x * vjx + field.grad_other_y * vjy, owner_row, rows.size)
     desired = world.desired_speed[rows]
-    distance = np.hypot(q[:, 0] - target[:, 0], q[:, 1] - target[:, 1])
+    distance = np.hypot(qx - target[:, 0], qy - target[:, 1])
     U = control.reference_speed(distance, desired, world.arrival_radius[rows])   # U_i
     u_law = control.speed_law(P, phi_dot_others, U, params.eps)
 
@@ -118,13 +129,10 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
     with np.errstate(invalid="ignore"):
         demand = np.where(np.isfinite(u_law), np.abs(u_law), np.inf) / desired
 
-    # phi_nh_dot: complex-step derivative of grad_i along the motion of i (u_i just computed) and
-    # of its close threats (sensed velocities): exact to rounding, no hand-written Hessian.
-    v_self = u[:, None] * J
-    h = COMPLEX_STEP
-    field_c = field_kernel(q + 1j * h * v_self, target, world.radius[rows], owner_row, pairs.slot, pairs.width,
-                           delta + 1j * h * (v_self[owner_row] - sensed_velocity[pairs.other]), radius_sum, params)
-    grad_dot = field_c.grad.imag / h
+    # phi_nh_dot: the exact derivative of grad_i along the motion of i (u_i just computed) and of
+    # its close threats (sensed velocities), by forward mode through the field's intermediates.
+    vx, vy = u * J[:, 0], u * J[:, 1]
+    grad_dot = field_rate(field, params, vx, vy, vx[owner_row] - vjx, vy[owner_row] - vjy)
     phi_nh = control.nonholonomic_heading(grad, q, target, world.target_heading[rows], forward_only)
     phi_nh_dot = control.heading_rate(grad, grad_dot)
     w_law = control.turn_law(heading[rows], phi_nh, phi_nh_dot, params.k_phi, params.eps_omega)
@@ -144,13 +152,19 @@ class Simulation:
     scheduled: list[ScheduledChange] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
     cache: NeighbourCache | None = None
-    los_pairs: set[tuple[int, int]] = field(default_factory=set)
+    los_keys: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # pairs now in LoS
     los_events_controlled: int = 0
     los_events_uncontrolled: int = 0
     min_clearance_controlled: float = float("inf")
     boundary_flags: np.ndarray | None = None
     last_limited: np.ndarray | None = None
     last_threat_pairs: Any = None
+    _directed: Any = None
+    _directed_source: Any = None
+    _eligible: Any = None
+    _eligible_key: Any = None
+    last_limit_event: np.ndarray | None = None   # sim time of each aircraft's last limit_binding event
+    limit_event_interval: float = 60.0            # at most one limit_binding event per aircraft per this
     _seq: int = 0
 
     def __post_init__(self) -> None:
@@ -163,9 +177,9 @@ class Simulation:
     # ------------------------------------------------------------------ bookkeeping
     def _resize_flags(self) -> None:
         n = self.world.size
-        for name in ("boundary_flags", "last_limited"):
+        for name, fill in (("boundary_flags", False), ("last_limited", False), ("last_limit_event", np.nan)):
             old = getattr(self, name)
-            new = np.zeros(n, dtype=bool)
+            new = np.full(n, fill, dtype=bool if fill is False else float)
             if old is not None:
                 new[: min(n, old.size)] = old[: min(n, old.size)]
             setattr(self, name, new)
@@ -176,6 +190,16 @@ class Simulation:
         event.update(data)
         self.events.append(event)
         return event
+
+    def los_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Row indices (i, j), i < j, of the pairs in loss of separation after the last step."""
+        return self.los_keys // PAIR_KEY, self.los_keys % PAIR_KEY
+
+    @property
+    def los_pairs(self) -> set[tuple[int, int]]:
+        """The same as a set of (i, j) tuples."""
+        i, j = self.los_rows()
+        return set(zip(i.tolist(), j.tolist()))
 
     @property
     def bound(self) -> np.ndarray:
@@ -215,7 +239,8 @@ class Simulation:
         self.log("removed", callsign=callsign, reason=reason)
 
     def _forget_los(self, index: int) -> None:
-        self.los_pairs = {pair for pair in self.los_pairs if index not in pair}
+        keys = self.los_keys
+        self.los_keys = keys[(keys // PAIR_KEY != index) & (keys % PAIR_KEY != index)]
 
     def _apply_scheduled(self) -> None:
         while self.scheduled and self.scheduled[0].time <= self.world.time + 1e-9:
@@ -239,16 +264,19 @@ class Simulation:
 
         # --- sense: close threat pairs (owner controlled, threat present) -------------------
         ci, cj = self.cache.pairs(position, params.sensing_radius)
-        live = present[ci] & present[cj]
-        ci, cj = ci[live], cj[live]
-        pairs = directed_threats(ci, cj, position, world.priority, is_controlled, params.sensing_radius)
-        self.last_threat_pairs = pairs
+        dc = self._eligible_candidates(ci, cj, present, is_controlled)
+        px, py = np.ascontiguousarray(position[:, 0]), np.ascontiguousarray(position[:, 1])
+        dx_u, dy_u = px.take(ci) - px.take(cj), py.take(ci) - py.take(cj)
+        close = (dx_u * dx_u + dy_u * dy_u < params.sensing_radius ** 2) & present.take(ci) & present.take(cj)
+        keep = np.flatnonzero(close[dc.pair])
+        owner, other, pair, sign = dc.owner.take(keep), dc.other.take(keep), dc.pair.take(keep), dc.sign.take(keep)
         rows = np.flatnonzero(is_controlled)
         row_of = np.full(world.size, -1, dtype=np.int64)
         row_of[rows] = np.arange(rows.size)
-        owner_row = row_of[pairs.owner]
-        delta = position[pairs.owner] - position[pairs.other]
-        radius_sum = world.radius[pairs.owner] + world.radius[pairs.other]
+        owner_row = row_of.take(owner)
+        slot, width = rows_and_slots(owner_row, rows.size)
+        pairs = PairList(owner, other, slot, width)
+        self.last_threat_pairs = pairs
         J_all = control.heading_vector(heading)
         sensed_velocity = world.speed[:, None] * J_all        # v_j: last inputs, current headings
         sensed_velocity[~present] = 0.0
@@ -258,7 +286,8 @@ class Simulation:
         limited = np.zeros(world.size, dtype=bool)
 
         if rows.size:
-            law = nf_inputs(world, rows, owner_row, pairs, delta, radius_sum, J_all[rows], sensed_velocity, self.config)
+            law = nf_inputs(world, rows, owner_row, pairs, (dx_u.take(pair) * sign, dy_u.take(pair) * sign),
+                            world.radius[owner] + world.radius[other], J_all[rows], sensed_velocity, self.config)
             u_new[rows], w_new[rows] = law.u, law.w
             world.phi[rows] = law.phi
             world.speed_capped_steps[rows] += law.speed_bound
@@ -277,9 +306,29 @@ class Simulation:
         world.time += dt
         world.step_index += 1
 
-        self._detect_events(ci, cj, is_controlled, limited)
+        self._detect_events(ci[close], cj[close], is_controlled, limited)
         return StepReport(time=world.time, step_index=world.step_index, controlled=int(rows.size),
                           pairs=pairs.size, limited=int(limited.sum()), new_events=len(self.events) - n_events)
+
+    def _eligible_candidates(self, ci: np.ndarray, cj: np.ndarray, present: np.ndarray,
+                             is_controlled: np.ndarray) -> DirectedCandidates:
+        """Directed candidates (owner controlled, threat present with c_j <= c_i), sorted by owner.
+
+        Rebuilt only when the candidates or anybody's class, mode or status changed; a step then
+        only masks by distance, which keeps the order (no sort in the step)."""
+        priority = self.world.priority
+        key = self._eligible_key
+        if key is None or key[0] is not ci or not (np.array_equal(key[1], priority)
+                                                   and np.array_equal(key[2], is_controlled)
+                                                   and np.array_equal(key[3], present)):
+            if self._directed_source is not ci:
+                self._directed = directed_candidates(ci, cj)
+                self._directed_source = ci
+            dc = self._directed
+            keep = is_controlled[dc.owner] & present[dc.other] & (priority[dc.other] <= priority[dc.owner])
+            self._eligible = DirectedCandidates(dc.owner[keep], dc.other[keep], dc.pair[keep], dc.sign[keep])
+            self._eligible_key = (ci, priority.copy(), is_controlled.copy(), present.copy())
+        return self._eligible
 
     def _uncontrolled_inputs(self, present: np.ndarray, u: np.ndarray, w: np.ndarray) -> None:
         """Class 0 entities: obstacle still, moving obstacle straight, faulty keeps (u, w),
@@ -303,32 +352,33 @@ class Simulation:
         world, params = self.world, self.config.params
         t = world.time
         present = in_world(world)
-        # --- separation: |q_i - q_j| < r_i + r_j over present candidate pairs ---------------
-        delta = world.position[ci] - world.position[cj]
-        distance = np.hypot(delta[:, 0], delta[:, 1])
+        # --- separation: |q_i - q_j| < r_i + r_j over the pairs that were within R_s -----------
+        # (a step moves an aircraft far less than R_s - r_i - r_j, so no LoS pair is missed)
+        px, py = world.position[:, 0], world.position[:, 1]
+        dx, dy = px[ci] - px[cj], py[ci] - py[cj]
+        distance = np.sqrt(dx * dx + dy * dy)
         radius_sum = world.radius[ci] + world.radius[cj]
         clearance = distance - radius_sum
-        sensed = distance < params.sensing_radius
-        np.minimum.at(world.min_clearance, ci[sensed], clearance[sensed])
-        np.minimum.at(world.min_clearance, cj[sensed], clearance[sensed])
+        closer = (clearance < world.min_clearance[ci]) | (clearance < world.min_clearance[cj])
+        if closer.any():
+            np.minimum.at(world.min_clearance, ci[closer], clearance[closer])
+            np.minimum.at(world.min_clearance, cj[closer], clearance[closer])
         with_controlled = is_controlled[ci] | is_controlled[cj]
         if with_controlled.any():
             self.min_clearance_controlled = min(self.min_clearance_controlled,
                                                 float(np.min(clearance[with_controlled], initial=np.inf)))
         in_los = np.flatnonzero(clearance < 0.0)
-        current = {(int(ci[p]), int(cj[p])) for p in in_los}
-        for p in in_los:
-            pair = (int(ci[p]), int(cj[p]))
-            if pair in self.los_pairs:
-                continue
+        keys = np.sort(ci[in_los].astype(np.int64) * PAIR_KEY + cj[in_los])
+        onsets = in_los[~np.isin(ci[in_los].astype(np.int64) * PAIR_KEY + cj[in_los], self.los_keys)]
+        self.los_keys = keys
+        for p in onsets:
             is_ctrl = bool(with_controlled[p])
             if is_ctrl:
                 self.los_events_controlled += 1
             else:
                 self.los_events_uncontrolled += 1
-            self.log("loss_of_separation", pair=[str(world.callsign[pair[0]]), str(world.callsign[pair[1]])],
+            self.log("loss_of_separation", pair=[str(world.callsign[ci[p]]), str(world.callsign[cj[p]])],
                      distance=float(distance[p]), separation=float(radius_sum[p]), controlled=is_ctrl)
-        self.los_pairs = current
 
         # --- deviation from the straight start-target segment ------------------------------
         idx = np.flatnonzero(present)
@@ -374,9 +424,17 @@ class Simulation:
                               & (elapsed - self.config.dt <= bound))
         for index in late:
             self.log("past_bound", callsign=str(world.callsign[index]), bound=float(bound[index]))
-        for index in np.flatnonzero(limited & ~self.last_limited):
-            self.log("limit_binding", callsign=str(world.callsign[index]),
-                     speed_demand=float(min(world.max_speed_demand[index], 1e300)))
+        # a limit starting to bind: one event per aircraft per limit_event_interval (the counters
+        # limited_steps / speed_capped_steps / turn_capped_steps keep every step)
+        starting = limited & ~self.last_limited
+        if starting.any():
+            last = self.last_limit_event
+            due = np.flatnonzero(starting & ~(t - last < self.limit_event_interval))
+            for index in due:
+                self.log("limit_binding", callsign=str(world.callsign[index]),
+                         limited_steps=int(world.limited_steps[index]),
+                         speed_demand=_finite_or_none(world.max_speed_demand[index]))
+            last[due] = t
         self.last_limited = limited
 
     # ------------------------------------------------------------------ run loop

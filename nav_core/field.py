@@ -3,8 +3,8 @@
 Owns the maths of the potential, nothing else: given every evaluated agent's own position, target and
 radius, and the list of (owner, threat) pairs of its close threat set, it returns Phi_i, dPhi_i/dq_i
 and, per pair, dPhi_i/dq_j.  All of it is vectorised over agents and over pairs; the kernel is written
-so that it also runs on complex arrays, which the control law uses for an exact complex-step
-derivative of the gradient along the motion (phi_nh_dot) without hand-written Hessians.
+so that ``field_rate`` can reuse its intermediates for the exact time derivative of the gradient
+along the motion (forward mode), which the control law needs for phi_nh_dot.
 
 Public entry points:
     evaluate_field(q, radius, priority, target, params) -> (phi, grad)
@@ -26,6 +26,11 @@ from .neighbours import PairList, sort_into_rows, threat_pairs
 from .params import NFParams
 
 
+# x = beta_ij / (R_s^2 - r_ij^2) below this is contact: |q_i - q_j| = r_ij computed in floating point
+# lands within a few ulps of it, and Phi must read exactly 1 there (not 1 - O(x / N^k)).
+CONTACT_TOLERANCE = 1e-12
+
+
 def shaping(x: np.ndarray) -> np.ndarray:
     """L(x) = x^3 - 3x^2 + 3x = 1 - (1-x)^3."""
     return x * (x * (x - 3.0) + 3.0)
@@ -37,10 +42,15 @@ def shaping_derivative(x: np.ndarray) -> np.ndarray:
     return 3.0 * one_minus * one_minus
 
 
+def shaping_second_derivative(x: np.ndarray) -> np.ndarray:
+    """L''(x) = -6 (1-x)."""
+    return -6.0 * (1.0 - x)
+
+
 def cooperation(G: np.ndarray, params: NFParams) -> tuple[np.ndarray, np.ndarray]:
     """f_i(G) = Y - 3Y/X^2 G^2 + 2Y/X^3 G^3 for G <= X, else 0; and f_i'(G)."""
     X, Y = params.coop_threshold, params.coop_max
-    active = G.real <= X
+    active = G <= X
     f = Y - (3.0 * Y / X**2) * G * G + (2.0 * Y / X**3) * G * G * G
     df = (-6.0 * Y / X**2) * G + (6.0 * Y / X**3) * G * G
     zero = np.zeros_like(f)
@@ -49,23 +59,65 @@ def cooperation(G: np.ndarray, params: NFParams) -> tuple[np.ndarray, np.ndarray
 
 @dataclass
 class FieldResult:
-    """Phi_i and its gradients for the evaluated rows, plus the pair list they were computed over."""
+    """Phi_i and its gradients for the evaluated rows, plus what the time derivative reuses."""
 
-    phi: np.ndarray            # (M,)   Phi_i
-    grad: np.ndarray           # (M,2)  dPhi_i/dq_i
-    grad_other: np.ndarray     # (P,2)  dPhi_i/dq_j for pair p = (owner i, threat j)
-    obstacle_product: np.ndarray  # (M,) G_i
-    boundary: np.ndarray       # (M,)   beta_i
+    phi: np.ndarray               # (M,)   Phi_i
+    grad: np.ndarray              # (M,2)  dPhi_i/dq_i
+    grad_other_x: np.ndarray      # (P,)   dPhi_i/dq_j (x) for pair p = (owner i, threat j)
+    grad_other_y: np.ndarray      # (P,)
+    obstacle_product: np.ndarray  # (M,)   G_i
+    boundary: np.ndarray          # (M,)   beta_i
     pairs: PairList | None = None
+    primal: "_Primal | None" = None   # intermediates for field_rate
+
+    @property
+    def grad_other(self) -> np.ndarray:
+        """(P,2) dPhi_i/dq_j."""
+        return np.column_stack([self.grad_other_x, self.grad_other_y])
+
+
+@dataclass
+class _Primal:
+    """Intermediates of one field evaluation, kept for the forward-mode time derivative."""
+
+    owner: np.ndarray
+    row_products: RowProducts
+    px: np.ndarray
+    py: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    inv_scale: np.ndarray         # 1 / (R_s^2 - r_ij^2)
+    x: np.ndarray
+    g: np.ndarray
+    dL: np.ndarray                # L'(x)
+    coef: np.ndarray              # dg_ij/dq_i = coef * (q_i - q_j)
+    loo: np.ndarray
+    G: np.ndarray
+    dGx: np.ndarray
+    dGy: np.ndarray
+    in_band: np.ndarray
+    y: np.ndarray
+    band_scale: np.ndarray
+    beta: np.ndarray
+    dbeta_coef: np.ndarray        # dbeta/dq_i = dbeta_coef * q_i
+    ox: np.ndarray                # q_i - q_di
+    oy: np.ndarray
+    gamma: np.ndarray
+    f: np.ndarray
+    df: np.ndarray
+    N: np.ndarray
+    A: np.ndarray
+    D: np.ndarray
+    D_pow_m1: np.ndarray
+    a_N: np.ndarray
+    a_A: np.ndarray
+    a_G: np.ndarray
+    a_beta: np.ndarray
+    valid: np.ndarray             # D > 0
 
 
 def _segment_sum(values: np.ndarray, owner: np.ndarray, rows: int) -> np.ndarray:
-    """Sum per owner of pair values (P,) or (P,2); complex-safe (bincount takes real weights)."""
-    if values.ndim == 2:
-        return np.stack([_segment_sum(values[:, c], owner, rows) for c in range(values.shape[1])], axis=1)
-    if values.dtype == np.complex128:
-        return (np.bincount(owner, weights=values.real, minlength=rows)
-                + 1j * np.bincount(owner, weights=values.imag, minlength=rows))
+    """Sum per owner of pair values (P,); bincount for float64, add.at for other precisions."""
     if values.dtype == np.float64:
         return np.bincount(owner, weights=values, minlength=rows)
     out = np.zeros(rows, dtype=values.dtype)     # other precisions (extended-precision checks)
@@ -73,24 +125,209 @@ def _segment_sum(values: np.ndarray, owner: np.ndarray, rows: int) -> np.ndarray
     return out
 
 
+class RowProducts:
+    """Leave-one-out products of each owner's factors, without ever dividing by a factor.
+
+    The pairs are laid out slot-major: owners ranked by how many pairs they have (most first),
+    then slot k of every owner with more than k pairs forms one contiguous run of n_k entries.
+    Prefix and suffix products walk those runs (one numpy call per slot: a loop over neighbour
+    slots, never over agents), so the work is O(pairs) on contiguous memory.  ``products`` gives
+    loo_p = prod_{l != p} g_l and G_i = prod g; ``rates`` the time derivative of loo_p by dual
+    numbers, (a, a')(b, b') = (ab, a'b + ab').
+    """
+
+    def __init__(self, owner: np.ndarray, slot: np.ndarray, rows: int, width: int):
+        self.rows, self.width = rows, width
+        counts = np.bincount(owner, minlength=rows) if owner.size else np.zeros(rows, dtype=np.int64)
+        order = np.argsort(-counts.astype(np.int16 if width < 32000 else np.int64), kind="stable")
+        rank = np.empty(rows, dtype=np.int64)
+        rank[order] = np.arange(rows)
+        self.rank_of_row = rank
+        ranked = counts[order]
+        runs = np.array([np.count_nonzero(ranked > k) for k in range(width)], dtype=np.int64)
+        self.runs = runs.tolist()
+        self.offsets = (np.cumsum(runs) - runs).tolist()
+        # slot-major position of every pair
+        self.position = (np.cumsum(runs) - runs)[slot] + rank[owner] if owner.size else np.zeros(0, dtype=np.int64)
+
+    def _slot_major(self, values: np.ndarray) -> np.ndarray:
+        out = np.empty_like(values)
+        out[self.position] = values
+        return out
+
+    def products(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.width == 0:
+            return np.ones(0, dtype=g.dtype), np.ones(self.rows, dtype=g.dtype)
+        t = self._slot_major(g)
+        before = np.empty_like(t)                  # prod of the owner's earlier slots
+        after = np.empty_like(t)                   # prod of its later slots
+        running = np.ones(self.runs[0], dtype=g.dtype)
+        for start, n in zip(self.offsets, self.runs):
+            before[start:start + n] = running[:n]
+            running[:n] *= t[start:start + n]
+        G_ranked = running
+        running = np.ones(self.runs[0], dtype=g.dtype)
+        for start, n in zip(reversed(self.offsets), reversed(self.runs)):
+            after[start:start + n] = running[:n]
+            running[:n] *= t[start:start + n]
+        self._t, self._before, self._after = t, before, after
+        G = np.ones(self.rows, dtype=g.dtype)
+        present = self.rank_of_row < self.runs[0]
+        G[present] = G_ranked[self.rank_of_row[present]]
+        return (before * after)[self.position], G
+
+    def rates(self, g_rate: np.ndarray) -> np.ndarray:
+        """d/dt of loo_p given g' per pair (after ``products``)."""
+        if self.width == 0:
+            return np.zeros(0, dtype=g_rate.dtype)
+        t, before, after = self._t, self._before, self._after
+        dt = self._slot_major(g_rate)
+        before_rate = np.empty_like(dt)
+        after_rate = np.empty_like(dt)
+        value = np.ones(self.runs[0], dtype=dt.dtype)
+        rate = np.zeros(self.runs[0], dtype=dt.dtype)
+        for start, n in zip(self.offsets, self.runs):
+            before_rate[start:start + n] = rate[:n]
+            rate[:n] = rate[:n] * t[start:start + n] + value[:n] * dt[start:start + n]
+            value[:n] *= t[start:start + n]
+        value = np.ones(self.runs[0], dtype=dt.dtype)
+        rate = np.zeros(self.runs[0], dtype=dt.dtype)
+        for start, n in zip(reversed(self.offsets), reversed(self.runs)):
+            after_rate[start:start + n] = rate[:n]
+            rate[:n] = rate[:n] * t[start:start + n] + value[:n] * dt[start:start + n]
+            value[:n] *= t[start:start + n]
+        return (before_rate * after + before * after_rate)[self.position]
+
+
 def leave_one_out_products(g: np.ndarray, owner: np.ndarray, slot: np.ndarray, rows: int,
                            width: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per pair, the product of the owner's other factors; per row, the product of all (G_i).
+    """Per pair, the product of the owner's other factors; per row, the product of all (G_i)."""
+    return RowProducts(owner, slot, rows, width).products(g)
 
-    Uses prefix and suffix products over a padded (rows, width) table, never a division by g_ij
-    (g_ij = 0 at contact).
+
+def field_kernel_xy(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarray, radius: np.ndarray,
+                    owner: np.ndarray, slot: np.ndarray, width: int, dx: np.ndarray, dy: np.ndarray,
+                    radius_sum: np.ndarray, params: NFParams) -> FieldResult:
+    """Phi_i, dPhi_i/dq_i and dPhi_i/dq_j on component arrays (the engine's fast path).
+
+    px, py: q_i of the M rows; tx, ty: q_di; radius: r_i; per pair: owner row, slot (< width),
+    dx, dy = q_i - q_j, radius_sum = r_i + r_j.  Pairs must already be close (|q_i - q_j| < R_s).
     """
-    if width == 0:
-        return np.ones(0, dtype=g.dtype), np.ones(rows, dtype=g.dtype)
-    table = np.ones((rows, width), dtype=g.dtype)
-    table[owner, slot] = g
-    prefix = np.cumprod(table, axis=1)
-    suffix = np.cumprod(table[:, ::-1], axis=1)[:, ::-1]
-    before = np.ones_like(table)
-    before[:, 1:] = prefix[:, :-1]
-    after = np.ones_like(table)
-    after[:, :-1] = suffix[:, 1:]
-    return before[owner, slot] * after[owner, slot], prefix[:, -1]
+    rows = px.shape[0]
+    R_w, R_s, k = params.workspace_radius, params.sensing_radius, params.k
+    row_products = RowProducts(owner, slot, rows, width)
+
+    # --- obstacle functions over the close threat set ---------------------------------------
+    # beta_ij = |q_i - q_j|^2 - r_ij^2 ;  g_ij = L(x), x = beta_ij / (R_s^2 - r_ij^2)
+    rij2 = radius_sum * radius_sum
+    inv_scale = 1.0 / (R_s * R_s - rij2)
+    x = (dx * dx + dy * dy - rij2) * inv_scale
+    x[x < CONTACT_TOLERANCE] = 0.0                    # contact/overlap (to rounding): g_ij = 0
+    g = shaping(x)
+    dL = shaping_derivative(x)
+    coef = (2.0 * dL) * inv_scale                     # dg_ij/dq_i = L'(x) 2 (q_i - q_j) / (R_s^2 - r_ij^2)
+
+    # --- G_i = prod_j g_ij and grad G_i (leave-one-out products) --------------------------------
+    loo, G = row_products.products(g)
+    weight = loo * coef
+    dGx = _segment_sum(weight * dx, owner, rows)
+    dGy = _segment_sum(weight * dy, owner, rows)
+
+    # --- workspace boundary beta_i ----------------------------------------------------------------
+    # b0 = (R_w - r_i)^2 - |q_i|^2 ; beta_i = L(b0 / ((R_w - r_i)^2 - (R_w - R_s)^2)) if |q_i| > R_w - R_s
+    inner2 = (R_w - radius) ** 2
+    rho2 = px * px + py * py
+    band_scale = inner2 - (R_w - R_s) ** 2
+    y = (inner2 - rho2) / band_scale
+    y[y < CONTACT_TOLERANCE] = 0.0                    # touching the boundary (to rounding): beta_i = 0
+    in_band = rho2 > (R_w - R_s) ** 2
+    beta = np.where(in_band, shaping(y), 1.0)
+    dbeta_coef = np.where(in_band, shaping_derivative(y) * (-2.0 / band_scale), 0.0)
+
+    # --- target gamma_i and cooperation f_i ---------------------------------------------------------
+    ox, oy = px - tx, py - ty
+    gamma = (ox * ox + oy * oy) / R_w**2                                         # gamma_i
+    f, df = cooperation(G, params)                                               # f_i, f_i'(G)
+
+    # --- Phi_i = N / (N^k + G beta)^(1/k),  N = gamma + f ----------------------------------------------
+    N = gamma + f
+    A = G * beta
+    D = N**k + A
+    valid = D > 0.0
+    D_safe = np.where(valid, D, 1.0)
+    D_pow = D_safe ** (-1.0 / k)
+    phi = np.where(A <= 0.0, 1.0, N * D_pow)
+    D_pow_m1 = D_pow / D_safe                       # D^(-1/k - 1)
+    a_N = D_pow_m1 * A                              # dPhi/dN  = G beta D^(-1/k-1)
+    a_A = (-1.0 / k) * N * D_pow_m1                 # dPhi/d(G beta)
+    a_G = np.where(valid, a_N * df + a_A * beta, 0.0)
+    a_beta = np.where(valid, a_A * G, 0.0)
+    a_N = np.where(valid, a_N, 0.0)
+    dgamma = 2.0 / R_w**2
+    grad_x = a_N * dgamma * ox + a_G * dGx + a_beta * dbeta_coef * px
+    grad_y = a_N * dgamma * oy + a_G * dGy + a_beta * dbeta_coef * py
+    # dPhi_i/dq_j = dPhi/dG * prod_{l != j} g_il * dg_ij/dq_j,  dg_ij/dq_j = -dg_ij/dq_i
+    other_weight = -a_G[owner] * weight
+    primal = _Primal(owner=owner, row_products=row_products, px=px, py=py, dx=dx, dy=dy,
+                     inv_scale=inv_scale, x=x, g=g, dL=dL, coef=coef, loo=loo, G=G, dGx=dGx, dGy=dGy,
+                     in_band=in_band, y=y, band_scale=band_scale, beta=beta, dbeta_coef=dbeta_coef, ox=ox,
+                     oy=oy, gamma=gamma, f=f, df=df, N=N, A=A, D=D_safe, D_pow_m1=D_pow_m1, a_N=a_N, a_A=a_A,
+                     a_G=a_G, a_beta=a_beta, valid=valid)
+    return FieldResult(phi=phi, grad=np.column_stack([grad_x, grad_y]), grad_other_x=other_weight * dx,
+                       grad_other_y=other_weight * dy, obstacle_product=G, boundary=beta, primal=primal)
+
+
+def field_rate(result: FieldResult, params: NFParams, vx: np.ndarray, vy: np.ndarray, dvx: np.ndarray,
+               dvy: np.ndarray) -> np.ndarray:
+    """d/dt of grad_i (M,2) along a motion: own velocity (vx, vy) per row, and per pair the
+    relative velocity (dvx, dvy) = d/dt (q_i - q_j).  Forward-mode derivative of field_kernel_xy,
+    reusing its intermediates (exact to rounding; checked against finite differences in tests)."""
+    p = result.primal
+    rows = p.px.shape[0]
+    k, X, Y, R_w = params.k, params.coop_threshold, params.coop_max, params.workspace_radius
+    owner = p.owner
+
+    # pairs: x' = 2 (q_i - q_j).(q_i - q_j)' / (R_s^2 - r_ij^2), g' = L'(x) x'
+    x_rate = np.where(p.x > 0.0, 2.0 * (p.dx * dvx + p.dy * dvy) * p.inv_scale, 0.0)
+    g_rate = p.dL * x_rate
+    # (dg_ij/dq_i)' = 2/(R_s^2 - r_ij^2) (L''(x) x' (q_i - q_j) + L'(x) (q_i - q_j)')
+    coef_rate = (2.0 * shaping_second_derivative(p.x) * x_rate) * p.inv_scale
+    loo_rate = p.row_products.rates(g_rate)                 # d/dt prod_{l != p} g_l
+    G_rate = _segment_sum(p.loo * g_rate, owner, rows)
+    w_rate = loo_rate * p.coef + p.loo * coef_rate
+    w = p.loo * p.coef
+    dGx_rate = _segment_sum(w_rate * p.dx + w * dvx, owner, rows)
+    dGy_rate = _segment_sum(w_rate * p.dy + w * dvy, owner, rows)
+
+    # rows: boundary, target, cooperation
+    y_rate = np.where(p.in_band & (p.y > 0.0), -2.0 * (p.px * vx + p.py * vy) / p.band_scale, 0.0)
+    beta_rate = np.where(p.in_band, shaping_derivative(p.y) * y_rate, 0.0)
+    dbeta_coef_rate = np.where(p.in_band, shaping_second_derivative(p.y) * y_rate * (-2.0 / p.band_scale), 0.0)
+    gamma_rate = 2.0 * (p.ox * vx + p.oy * vy) / R_w**2
+    coop = p.G <= X
+    d2f = np.where(coop, -6.0 * Y / X**2 + 12.0 * Y / X**3 * p.G, 0.0)          # f''(G)
+    f_rate = p.df * G_rate
+    df_rate = d2f * G_rate
+
+    # Phi's coefficients: a_N = A D^(-1/k-1), a_A = -N D^(-1/k-1)/k, a_G = a_N f' + a_A beta, a_beta = a_A G
+    N_rate = gamma_rate + f_rate
+    A_rate = G_rate * p.beta + p.G * beta_rate
+    D_rate = k * p.N ** (k - 1.0) * N_rate + A_rate
+    D_pow_m1_rate = (-1.0 / k - 1.0) * p.D_pow_m1 * D_rate / p.D
+    a_N_rate = D_pow_m1_rate * p.A + p.D_pow_m1 * A_rate
+    a_A_rate = (-1.0 / k) * (N_rate * p.D_pow_m1 + p.N * D_pow_m1_rate)
+    a_G_rate = a_N_rate * p.df + p.a_N * df_rate + a_A_rate * p.beta + p.a_A * beta_rate
+    a_beta_rate = a_A_rate * p.G + p.a_A * G_rate
+    valid = p.valid
+    a_N_rate = np.where(valid, a_N_rate, 0.0)
+    a_G_rate = np.where(valid, a_G_rate, 0.0)
+    a_beta_rate = np.where(valid, a_beta_rate, 0.0)
+    dgamma = 2.0 / R_w**2
+    rate_x = (a_N_rate * dgamma * p.ox + p.a_N * dgamma * vx + a_G_rate * p.dGx + p.a_G * dGx_rate
+              + a_beta_rate * p.dbeta_coef * p.px + p.a_beta * (dbeta_coef_rate * p.px + p.dbeta_coef * vx))
+    rate_y = (a_N_rate * dgamma * p.oy + p.a_N * dgamma * vy + a_G_rate * p.dGy + p.a_G * dGy_rate
+              + a_beta_rate * p.dbeta_coef * p.py + p.a_beta * (dbeta_coef_rate * p.py + p.dbeta_coef * vy))
+    return np.column_stack([rate_x, rate_y])
 
 
 def field_kernel(position: np.ndarray, target: np.ndarray, radius: np.ndarray,
@@ -100,65 +337,15 @@ def field_kernel(position: np.ndarray, target: np.ndarray, radius: np.ndarray,
 
     position (M,2) q_i, target (M,2) q_di, radius (M,) r_i; per pair: owner row, slot (column of the
     pair within its owner's row, < width), delta = q_i - q_j (P,2), radius_sum r_ij = r_i + r_j (P,).
-    Pairs must already be close (|q_i - q_j| < R_s).  Real or complex position/delta.
+    Pairs must already be close (|q_i - q_j| < R_s).
     """
-    rows = position.shape[0]
-    R_w, R_s, k = params.workspace_radius, params.sensing_radius, params.k
-
-    # --- obstacle functions g_ij over the close threat set ---------------------------------
-    # beta_ij = |q_i - q_j|^2 - r_ij^2 ;  g_ij = L(beta_ij / (R_s^2 - r_ij^2))
-    rij2 = radius_sum * radius_sum
-    scale = R_s * R_s - rij2
-    dist2 = delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1]
-    x = (dist2 - rij2) / scale
-    x = np.where(x.real <= 0.0, 0.0 * x, x)          # contact/overlap: g_ij = 0
-    g = shaping(x)
-    # dg_ij/dq_i = L'(x) * 2 (q_i - q_j) / (R_s^2 - r_ij^2)  ( = -dg_ij/dq_j )
-    dg_dqi = (shaping_derivative(x) * (2.0 / scale))[:, None] * delta
-
-    # --- G_i = prod_j g_ij and its gradient (leave-one-out products) -----------------------
-    loo, G = leave_one_out_products(g, owner, slot, rows, width)
-    dG_dqi = _segment_sum(loo[:, None] * dg_dqi, owner, rows) if owner.size else np.zeros_like(position)
-
-    # --- workspace boundary beta_i ----------------------------------------------------------
-    # b0 = (R_w - r_i)^2 - |q_i|^2 ; beta_i = L(b0 / ((R_w - r_i)^2 - (R_w - R_s)^2)) if |q_i| > R_w - R_s
-    inner = R_w - radius
-    rho2 = position[:, 0] * position[:, 0] + position[:, 1] * position[:, 1]
-    band_scale = inner * inner - (R_w - R_s) ** 2
-    y = (inner * inner - rho2) / band_scale
-    y = np.where(y.real <= 0.0, 0.0 * y, y)
-    in_band = rho2.real > (R_w - R_s) ** 2
-    beta = np.where(in_band, shaping(y), 1.0 + 0.0 * y)
-    dbeta = np.where(in_band[:, None], (shaping_derivative(y) * (-2.0 / band_scale))[:, None] * position,
-                     0.0 * position)
-
-    # --- target gamma_i and cooperation f_i -------------------------------------------------
-    offset = position - target
-    gamma = (offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1]) / R_w**2   # gamma_i
-    dgamma = (2.0 / R_w**2) * offset
-    f, df = cooperation(G, params)                                                # f_i, f_i'(G)
-
-    # --- Phi_i = N / (N^k + G beta)^(1/k),  N = gamma + f ------------------------------------
-    N = gamma + f
-    A = G * beta
-    D = N**k + A
-    collided = A.real <= 0.0
-    D_safe = np.where(D.real > 0.0, D, 1.0 + 0.0 * D)
-    D_pow = D_safe ** (-1.0 / k)
-    phi = np.where(collided, 1.0 + 0.0 * N, N * D_pow)
-    D_pow_m1 = D_pow / D_safe                       # D^(-1/k - 1)
-    dphi_dN = D_pow_m1 * A                          # dPhi/dN  = G beta D^(-1/k-1)
-    dphi_dA = (-1.0 / k) * N * D_pow_m1             # dPhi/d(G beta)
-    dphi_dG = dphi_dN * df + dphi_dA * beta
-    dphi_dbeta = dphi_dA * G
-    grad = dphi_dN[:, None] * dgamma + dphi_dG[:, None] * dG_dqi + dphi_dbeta[:, None] * dbeta
-    grad = np.where((D.real > 0.0)[:, None], grad, 0.0 * grad)
-    # dPhi_i/dq_j = dPhi/dG * prod_{l != j} g_il * dg_ij/dq_j
-    if owner.size:
-        grad_other = -(dphi_dG[owner] * loo)[:, None] * dg_dqi
-    else:
-        grad_other = np.zeros((0, 2), dtype=grad.dtype)
-    return FieldResult(phi=phi, grad=grad, grad_other=grad_other, obstacle_product=G, boundary=beta)
+    position = np.asarray(position)
+    target = np.asarray(target)
+    delta = np.asarray(delta).reshape(-1, 2)
+    return field_kernel_xy(np.ascontiguousarray(position[:, 0]), np.ascontiguousarray(position[:, 1]),
+                           np.ascontiguousarray(target[:, 0]), np.ascontiguousarray(target[:, 1]),
+                           np.asarray(radius), owner, slot, width, np.ascontiguousarray(delta[:, 0]),
+                           np.ascontiguousarray(delta[:, 1]), np.asarray(radius_sum), params)
 
 
 def evaluate_field_pairs(q: np.ndarray, radius: np.ndarray, priority: np.ndarray, target: np.ndarray,

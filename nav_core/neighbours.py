@@ -43,7 +43,7 @@ def candidate_pairs(position: np.ndarray, cutoff: float) -> tuple[np.ndarray, np
 
 def sort_into_rows(owner: np.ndarray, other: np.ndarray) -> PairList:
     """Order directed pairs by owner and number them within each owner's row."""
-    order = np.argsort(owner, kind="stable")
+    order = stable_order(owner)
     owner, other = owner[order], other[order]
     if owner.size == 0:
         return PairList(owner, other, np.zeros(0, dtype=np.int64), 0)
@@ -69,6 +69,49 @@ def directed_threats(i: np.ndarray, j: np.ndarray, position: np.ndarray, priorit
     b = np.concatenate([j, i])
     keep = owner_mask[a] & (priority[a] > 0) & (priority[b] <= priority[a])   # class 0 avoids nobody
     return sort_into_rows(a[keep], b[keep])
+
+
+@dataclass
+class DirectedCandidates:
+    """Both directions of every undirected candidate, sorted by owner once per neighbour build.
+
+    ``pair`` indexes the undirected arrays; ``sign`` is +1 where owner is the pair's first index
+    (so q_owner - q_other = sign * (q_i - q_j)).  Masking keeps the order, so a step needs no sort.
+    """
+
+    owner: np.ndarray
+    other: np.ndarray
+    pair: np.ndarray
+    sign: np.ndarray
+
+
+def stable_order(keys: np.ndarray) -> np.ndarray:
+    """argsort(keys, kind="stable") for non-negative int keys < 2^32, as two 16-bit radix passes
+    (numpy radix-sorts 16-bit keys in O(n); a comparison sort of ~10^5 random keys is 3x slower)."""
+    keys = np.asarray(keys, dtype=np.int64)
+    low = np.argsort((keys & 0xFFFF).astype(np.uint16), kind="stable")
+    if keys.size == 0 or keys.max() < 0x10000:
+        return low
+    high = np.argsort((keys[low] >> 16).astype(np.uint16), kind="stable")
+    return low[high]
+
+
+def directed_candidates(i: np.ndarray, j: np.ndarray) -> DirectedCandidates:
+    pair = np.arange(i.size, dtype=np.int64)
+    owner = np.concatenate([i, j])
+    order = stable_order(owner)
+    return DirectedCandidates(owner=owner[order], other=np.concatenate([j, i])[order],
+                              pair=np.concatenate([pair, pair])[order],
+                              sign=np.concatenate([np.ones(i.size), -np.ones(i.size)])[order])
+
+
+def rows_and_slots(owner_row: np.ndarray, rows: int) -> tuple[np.ndarray, int]:
+    """Slot of each pair within its owner's row (pairs sorted by owner), and the widest row."""
+    if owner_row.size == 0:
+        return np.zeros(0, dtype=np.int64), 0
+    counts = np.bincount(owner_row, minlength=rows)
+    starts = np.cumsum(counts) - counts
+    return np.arange(owner_row.size, dtype=np.int64) - starts[owner_row], int(counts.max())
 
 
 def threat_pairs(position: np.ndarray, priority: np.ndarray, owner_mask: np.ndarray,

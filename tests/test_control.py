@@ -87,7 +87,8 @@ def _law_state(seed: int, profile: str):
     row_of[rows] = np.arange(rows.size)
     J_all = control.heading_vector(world.heading)
     sensed = world.speed[:, None] * J_all
-    law = nf_inputs(world, rows, row_of[pairs.owner], pairs, world.position[pairs.owner] - world.position[pairs.other],
+    delta = world.position[pairs.owner] - world.position[pairs.other]
+    law = nf_inputs(world, rows, row_of[pairs.owner], pairs, (delta[:, 0].copy(), delta[:, 1].copy()),
                     world.radius[pairs.owner] + world.radius[pairs.other], J_all[rows], sensed, sim.config)
     return sim, rows, pairs, sensed, law
 
