@@ -3,7 +3,8 @@
     python bench/profile_step.py [--n 10000] [--steps 20] [--top 25] [--out FILE.prof]
 
 Runs a few untimed warm-up steps, then ``--steps`` steps under cProfile, and prints the top
-functions by cumulative time, then by own (total) time.  Single-threaded, like the benchmark.
+functions by cumulative time, then by own (total) time.  Single-threaded, like the benchmark;
+times are process CPU time by default (``--clock wall`` for wall time).
 """
 
 from __future__ import annotations
@@ -21,9 +22,9 @@ import sys
 import time
 
 try:
-    from bench.step_bench import ROUND_STEPS, build_scenario
+    from bench.step_bench import build_scenario
 except ImportError:          # run as a script: bench/ is on sys.path
-    from step_bench import ROUND_STEPS, build_scenario
+    from step_bench import build_scenario
 
 from nav_core.engine import Simulation
 
@@ -34,26 +35,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--top", type=int, default=25)
+    parser.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
+                        help="profile process CPU time (default: robust to other load) or wall time")
     parser.add_argument("--out", help="also save the raw profile (for snakeviz / pstats)")
     args = parser.parse_args(argv)
-    if args.warmup + args.steps > ROUND_STEPS:
-        print(f"note: {args.warmup + args.steps} steps exceed the {ROUND_STEPS} the world is laid out for; "
-              "some aircraft may get near their targets", file=sys.stderr)
-
-    scenario = build_scenario(args.n)
+    scenario = build_scenario(args.n, steps=args.warmup + args.steps)   # nobody arrives meanwhile
     sim = Simulation(scenario.world.copy(), scenario.config)
     for _ in range(args.warmup):
         sim.step()
 
-    profiler = cProfile.Profile()
-    start = time.perf_counter()
+    clock = time.process_time if args.clock == "cpu" else time.perf_counter
+    profiler = cProfile.Profile(clock)
+    start = clock()
     profiler.enable()
     for _ in range(args.steps):
         sim.step()
     profiler.disable()
-    elapsed = time.perf_counter() - start
+    elapsed = clock() - start
 
-    print(f"N={args.n}: {args.steps} steps in {elapsed:.3f} s under cProfile "
+    print(f"N={args.n}: {args.steps} steps in {elapsed:.3f} s ({args.clock} time) under cProfile "
           f"({elapsed / args.steps * 1e3:.1f} ms/step, {elapsed / args.steps / args.n * 1e6:.2f} us/agent-step "
           f"with profiling overhead); neighbour builds {sim.cache.builds} of {sim.cache.uses} uses; "
           f"close threat pairs per agent {sim.last_threat_pairs.size / args.n:.2f}")

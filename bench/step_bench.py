@@ -12,6 +12,15 @@ O(N^2), recomputed every step) is timed at small N.
 
 --quick stops at N = 10k.  Runs single-threaded (the targets are "on one core").
 Targets: <= 2 us per agent-step at N = 10k; t(100k) / t(10k) <= 12 (near-linear scaling).
+
+World (seeded): N aircraft (profile AIRCRAFT, class 1, r = 0.5, u_d = 1) in a disc of radius
+R_w = R_s sqrt(N / 10) (density 10 / (pi R_s^2), R_s = 3), uniform random positions relaxed
+until every gap exceeds 2r + 0.2, headings towards uniform random targets in the disc that are too
+far to reach in the steps a world copy is used for (exit_on_arrival false: N stays constant);
+eps = 2 d / R_w^2 (eps R_w^2 / (2 d) = 1), dt = 0.05.  Every copy starts from the same layout,
+runs a few untimed warm-up steps, then timed steps (time.perf_counter and time.process_time);
+the reported figure is the median step time / N.  On a shared machine the wall times pick up
+other load; the CPU-time column does much less.
 """
 
 from __future__ import annotations
@@ -45,7 +54,7 @@ DESIRED_SPEED = 1.0     # u_d
 DT = 0.05
 ARRIVAL_RADIUS = 0.5    # d_i
 MARGIN = 0.2            # minimum initial gap beyond r_i + r_j
-ROUND_STEPS = 40        # steps per fresh world (warm-up + timed): bounds the distance flown
+ROUND_STEPS = 15        # steps per fresh world (warm-up + timed): same state mix at every N, bounds the flight
 SEED = 20240607
 
 FULL_NS = (100, 1_000, 10_000, 100_000)
@@ -118,15 +127,16 @@ def random_targets(start: np.ndarray, radius: float, min_distance: float, rng: n
 
 
 def build_scenario(n: int, *, neighbours: float = 10.0, mixed_priority: bool = False,
-                   seed: int = SEED) -> Scenario:
-    """Constant-density world of n aircraft (profile AIRCRAFT, class 1 or a mix of 1..3)."""
+                   seed: int = SEED, steps: int = ROUND_STEPS) -> Scenario:
+    """Constant-density world of n aircraft (profile AIRCRAFT, class 1 or a mix of 1..3), laid out
+    so that nobody can reach its target within ``steps`` steps."""
     rng = np.random.default_rng([seed, n])
     R_w = disc_radius_for(n, neighbours)
     inner = R_w - RADIUS - MARGIN                      # nobody starts touching the boundary
     position = separated_points(n, inner, 2.0 * RADIUS + MARGIN, rng)
-    # nobody can arrive while a world is in use: |u| <= speed_cap_factor * u_d over ROUND_STEPS
+    # nobody can arrive while a world is in use: |u| <= speed_cap_factor * u_d over the steps
     limits = MotionLimits()
-    flown = limits.speed_cap_factor * DESIRED_SPEED * ROUND_STEPS * DT
+    flown = limits.speed_cap_factor * DESIRED_SPEED * steps * DT
     target = random_targets(position, inner, ARRIVAL_RADIUS + flown + 1.0, rng)
     heading = np.arctan2(target[:, 1] - position[:, 1], target[:, 0] - position[:, 0])
     priority = rng.integers(1, 4, size=n) if mixed_priority else 1
@@ -196,6 +206,7 @@ def measure(scenario: Scenario, make_cache: Callable[[], object] | None, *, min_
     """
     n = scenario.world.size
     times: list[float] = []
+    cpu_times: list[float] = []
     neighbours: list[float] = []
     within: list[float] = []
     builds = arrivals = los = 0
@@ -207,9 +218,10 @@ def measure(scenario: Scenario, make_cache: Callable[[], object] | None, *, min_
         for _ in range(warmup):
             sim.step()
         for _ in range(ROUND_STEPS - warmup):
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             sim.step()
             times.append(time.perf_counter() - start)
+            cpu_times.append(time.process_time() - cpu_start)
             if len(times) >= min_steps and sum(times) >= min_time:
                 break
         neighbours.append(sim.last_threat_pairs.size / n)
@@ -223,6 +235,7 @@ def measure(scenario: Scenario, make_cache: Callable[[], object] | None, *, min_
         limited.append(float(np.mean(sim.last_limited)))
     steps = np.asarray(times)
     median, mean = float(np.median(steps)), float(np.mean(steps))
+    cpu_median = float(np.median(cpu_times))
     return {
         "n": n,
         "us_per_agent_step": median / n * 1e6,
@@ -230,6 +243,7 @@ def measure(scenario: Scenario, make_cache: Callable[[], object] | None, *, min_
         "step_ms": median * 1e3,
         "step_ms_mean": mean * 1e3,
         "step_ms_min": float(steps.min()) * 1e3,
+        "cpu_us_per_agent_step": cpu_median / n * 1e6,   # median process CPU time: robust to a busy machine
         "mean_neighbours": float(np.mean(neighbours)),
         "mean_within_rs": float(np.mean(within)),
         "steps_timed": int(steps.size),
@@ -254,25 +268,26 @@ def naive_agreement(scenario: Scenario, steps: int = 5) -> float:
 def plan(n: int) -> dict:
     """Warm-up and minimum timed steps: at least 2 s and 10 steps; just 10 steps at large N."""
     if n >= 50_000:
-        return {"min_time": 0.0, "min_steps": 10, "warmup": 2}
+        return {"min_time": 0.0, "min_steps": 10, "warmup": 3}
     return {"min_time": 2.0, "min_steps": 10, "warmup": 3}
 
 
 def naive_plan(n: int) -> dict:
     if n >= 2_000:
-        return {"min_time": 0.0, "min_steps": 5, "warmup": 1}
-    return {"min_time": 0.5, "min_steps": 5, "warmup": 2}
+        return {"min_time": 0.0, "min_steps": 5, "warmup": 3}
+    return {"min_time": 1.0, "min_steps": 5, "warmup": 3}
 
 
 # --------------------------------------------------------------------------- report
 def fmt_row(row: dict, extra: str = "") -> str:
     return (f"{row['n']:>7d}  {row['us_per_agent_step']:>10.2f}  {row['us_per_agent_step_mean']:>10.2f}  "
+            f"{row['cpu_us_per_agent_step']:>8.2f}  "
             f"{row['step_ms']:>10.2f}  {row['mean_neighbours']:>8.2f}  {row['mean_within_rs']:>8.2f}  "
             f"{row['steps_timed']:>5d}  {row['neighbour_builds']:>6d}  {100 * row['limited_fraction']:>5.0f}%  "
             f"{row['los_events']:>5d}{extra}")
 
 
-HEADER = (f"{'n':>7}  {'us/ag-step':>10}  {'(mean)':>10}  {'step_ms':>10}  {'threats':>8}  {'in R_s':>8}  "
+HEADER = (f"{'n':>7}  {'us/ag-step':>10}  {'(mean)':>10}  {'(cpu)':>8}  {'step_ms':>10}  {'threats':>8}  {'in R_s':>8}  "
           f"{'steps':>5}  {'builds':>6}  {'limit':>6}  {'LoS':>5}")
 
 
@@ -292,10 +307,12 @@ def main(argv: list[str] | None = None) -> int:
           f"profile aircraft, single thread")
     print(f"python {platform.python_version()}, numpy {np.__version__}, "
           f"scipy {__import__('scipy').__version__}, {platform.machine()}")
-    print("us/ag-step = median step time / N; (mean) = mean step time / N (includes the Verlet rebuild steps); "
-          "threats = close threat pairs per agent; in R_s = others within R_s per agent; builds = neighbour "
-          "searches (tree builds, or all-pairs matrices); limit = aircraft on a speed/turn limit at the last step; "
-          "LoS = loss-of-separation events (both counted over all steps run, warm-up included)")
+    print(f"each world copy runs {ROUND_STEPS} steps (warm-up, then timed) from the initial layout; columns:")
+    print("  us/ag-step = median step time / N;  (mean) = mean step time / N, Verlet rebuild steps included;\n"
+          "  (cpu) = median process CPU time / N (less sensitive to other load on the machine);\n"
+          "  threats = close threat pairs per agent (sim.last_threat_pairs.size / N);  in R_s = others within R_s;\n"
+          "  builds = neighbour searches (tree builds or all-pairs matrices) and LoS = loss-of-separation events,\n"
+          "  both over all steps run, warm-up included;  limit = share of aircraft on a speed/turn limit at the end")
 
     scenarios: dict[int, Scenario] = {}
 
@@ -319,15 +336,17 @@ def main(argv: list[str] | None = None) -> int:
     agreement = None
     if not args.no_naive:
         print("\nnaive all-pairs neighbours (dense distance matrix every step, same maths otherwise)")
-        print(HEADER + f"  {'tree_ms':>9}  {'naive/tree':>10}")
+        print(HEADER + f"  {'tree_ms':>9}  {'naive/tree':>10}  {'(cpu)':>6}")
         tree_by_n = {row["n"]: row for row in rows}
         for n in NAIVE_NS:
             row = measure(scenario(n), AllPairsNeighbours, **naive_plan(n))
             tree = tree_by_n.get(n) or measure(scenario(n), None, **plan(n))
             row["tree_step_ms"] = tree["step_ms"]
             row["naive_over_tree"] = row["step_ms"] / tree["step_ms"]
+            row["naive_over_tree_cpu"] = row["cpu_us_per_agent_step"] / tree["cpu_us_per_agent_step"]
             naive_rows.append(row)
-            print(fmt_row(row, f"  {tree['step_ms']:>9.2f}  {row['naive_over_tree']:>10.2f}"), flush=True)
+            print(fmt_row(row, f"  {tree['step_ms']:>9.2f}  {row['naive_over_tree']:>10.2f}  "
+                               f"{row['naive_over_tree_cpu']:>6.2f}"), flush=True)
         agreement = naive_agreement(scenario(NAIVE_NS[1]))
         print(f"agreement: max |q_tree - q_naive| after 5 steps at N={NAIVE_NS[1]}: {agreement:.3g}")
 
@@ -335,6 +354,8 @@ def main(argv: list[str] | None = None) -> int:
     both = 100_000 in by_n and 10_000 in by_n
     ratio = by_n[100_000]["step_ms"] / by_n[10_000]["step_ms"] if both else None
     ratio_mean = by_n[100_000]["step_ms_mean"] / by_n[10_000]["step_ms_mean"] if both else None
+    ratio_cpu = (10.0 * by_n[100_000]["cpu_us_per_agent_step"] / by_n[10_000]["cpu_us_per_agent_step"]
+                 if both else None)
     us_10k = by_n[10_000]["us_per_agent_step"] if 10_000 in by_n else None
     targets = {
         "us_per_agent_step_at_10k": {"target": TARGET_US_AT_10K, "measured": us_10k,
@@ -345,11 +366,13 @@ def main(argv: list[str] | None = None) -> int:
     print("\ntargets")
     if us_10k is not None:
         print(f"  us per agent-step at N=10k: {us_10k:.2f}  (target <= {TARGET_US_AT_10K:g})  "
-              f"{'met' if targets['us_per_agent_step_at_10k']['met'] else 'NOT met'}")
+              f"{'met' if targets['us_per_agent_step_at_10k']['met'] else 'NOT met'}  "
+              f"(CPU time: {by_n[10_000]['cpu_us_per_agent_step']:.2f})")
     if ratio is not None:
         print(f"  t(100k)/t(10k) per step:    {ratio:.2f}  (target <= {TARGET_RATIO_100K_10K:g}, linear = 10)  "
               f"{'met' if targets['ratio_100k_10k']['met'] else 'NOT met'}")
-        print(f"  (same ratio from the mean step times, rebuild steps included: {ratio_mean:.2f})")
+        print(f"  (same ratio from the mean step times, rebuild steps included: {ratio_mean:.2f}; "
+              f"from the median CPU times: {ratio_cpu:.2f})")
     else:
         print("  t(100k)/t(10k): not measured (--quick)")
     if any(row["arrivals"] for row in rows + naive_rows):
@@ -359,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.json:
         result = {"rows": rows, "naive_rows": naive_rows, "ratio_100k_10k": ratio,
-                  "ratio_100k_10k_mean": ratio_mean, "targets": targets,
+                  "ratio_100k_10k_mean": ratio_mean, "ratio_100k_10k_cpu": ratio_cpu, "targets": targets,
                   "naive_agreement_max_position_diff": agreement,
                   "settings": {"radius": RADIUS, "sensing_radius": SENSING_RADIUS, "desired_speed": DESIRED_SPEED,
                                "dt": DT, "arrival_radius": ARRIVAL_RADIUS, "neighbours": args.neighbours,

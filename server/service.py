@@ -124,6 +124,36 @@ def check_finite(field: str, value: Any, minimum: float | None = None, strict: b
     return value
 
 
+def resolve_change(old: tuple[int, Mode], priority: int | None, mode: Mode | None) -> tuple[int, Mode]:
+    """The (class, mode) an operator's partial change means for an entity now at ``old``.
+
+    priority only: 0 is an emergency, >= 1 normal NF control; mode only: class-0 modes take
+    priority 0, normal keeps the current class (which must be >= 1); both: must agree.
+    """
+    if priority is None and mode is None:
+        return old
+    if priority is None:
+        if mode != Mode.NORMAL:
+            return 0, Mode(mode)
+        if old[0] == 0:
+            raise FieldError("priority", "mode normal needs a priority >= 1")
+        return old[0], Mode.NORMAL
+    try:
+        return resolve_class(priority, mode)
+    except ValueError as error:
+        raise FieldError("mode" if mode is not None else "priority", str(error)) from None
+
+
+def simulation_of(scenario: Scenario) -> Simulation:
+    """build_simulation, with a scenario that validates but cannot be built reported as a FieldError."""
+    try:
+        return build_simulation(scenario)
+    except ScenarioError:
+        raise
+    except ValueError as error:
+        raise FieldError("scenario", f"cannot build the simulation: {error}") from None
+
+
 def _number(value: Any) -> float | None:
     value = float(value)
     return value if math.isfinite(value) else None
@@ -156,10 +186,11 @@ def restore(sim: Simulation, saved: dict[str, Any]) -> None:
 class Command:
     """One queued mutation: a closure, its source, and the hand-back of its result or exception."""
 
-    __slots__ = ("name", "apply", "source", "started", "done", "result", "error", "snapshot")
+    __slots__ = ("name", "apply", "source", "undo", "started", "done", "result", "error", "snapshot")
 
-    def __init__(self, name: str, apply: Callable[[], Any], source: str):
+    def __init__(self, name: str, apply: Callable[[], Any], source: str, undo: bool = True):
         self.name, self.apply, self.source = name, apply, source
+        self.undo = undo                    # checkpoint the world first, to roll back if it raises
         self.started = threading.Event()
         self.done = threading.Event()
         self.result: Any = None
@@ -348,7 +379,8 @@ class SimulationService:
 
     def __init__(self, scenario: Scenario, speed: float | None = 1.0, paused: bool = False,
                  store_dir: str | Path | None = None):
-        self._lock = threading.RLock()
+        self._lock = threading.RLock()              # the simulation: held for a step or a command
+        self._queue_lock = threading.Lock()         # the queue and the runner flag; taken after _lock
         self._queue: deque[Command] = deque()
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -366,8 +398,9 @@ class SimulationService:
         self._meter = StepMeter()
         self._version = 0
         self._snapshot: Snapshot | None = None
+        self._snapshot_of: Simulation | None = None     # the simulation the latest snapshot shows
         with self._lock:
-            self._install(build_simulation(scenario), scenario)
+            self._install(simulation_of(scenario), scenario)
             self._record([{"type": "scenario_loaded", "scenario": scenario.name, "source": "startup"}])
             self._publish()
 
@@ -406,7 +439,8 @@ class SimulationService:
             if self._runner_alive:
                 return
             self._stop.clear()
-            self._runner_alive = True
+            with self._queue_lock:
+                self._runner_alive = True
             self._pacer.anchor(self._sim.world.time)
             self._meter.restart(self._sim.config.dt, self._speed)
             self._thread = threading.Thread(target=self._run, name="nfatc-runner", daemon=True)
@@ -458,47 +492,63 @@ class SimulationService:
             raise
         finally:
             with self._lock:
-                self._runner_alive = False
+                with self._queue_lock:
+                    self._runner_alive = False
                 self._drain_locked()
 
     # ------------------------------------------------------------------ commands
     def _submit(self, name: str, apply: Callable[[], Any], source: str = "api",
-                pickup_timeout: float = COMMAND_PICKUP_TIMEOUT) -> tuple[Any, Snapshot]:
-        """Apply ``apply`` at the next step boundary, in order; return (result, snapshot after it)."""
-        command = Command(name, apply, source)
-        with self._lock:
-            inline = not (self._runner_alive and self._running) or threading.current_thread() is self._thread
-            if inline:
-                self._drain_locked()
-                self._apply_locked(command)
-            else:
+                pickup_timeout: float = COMMAND_PICKUP_TIMEOUT, undo: bool = True) -> tuple[Any, Snapshot]:
+        """Apply ``apply`` at the next step boundary, in order; return (result, snapshot after it).
+
+        Queued for the runner while it plays (without touching the simulation lock, so a slow step
+        never blocks the caller past ``pickup_timeout``); applied here, under the lock, otherwise.
+        """
+        command = Command(name, apply, source, undo)
+        with self._queue_lock:
+            queued = self._runner_alive and self._running and threading.current_thread() is not self._thread
+            if queued:
                 self._queue.append(command)
-                self._wake.set()
-        if not command.done.is_set():
+        if queued:
+            self._wake.set()
             if not command.started.wait(pickup_timeout):
-                with self._lock:
+                with self._queue_lock:
                     if not command.started.is_set():
                         self._queue.remove(command)
                         raise ServiceBusy(f"the simulation did not take the {name} command within "
                                           f"{pickup_timeout:g} s; nothing was changed")
             if not command.done.wait(COMMAND_RUN_TIMEOUT):
                 raise ServiceBusy(f"the {name} command did not finish within {COMMAND_RUN_TIMEOUT:g} s")
+        else:
+            if not self._lock.acquire(timeout=pickup_timeout):
+                raise ServiceBusy(f"the simulation is busy; the {name} command was not applied")
+            try:
+                self._drain_locked()
+                command.started.set()
+                self._apply_locked(command)
+            finally:
+                self._lock.release()
         if command.error is not None:
             raise command.error
         return command.result, command.snapshot
 
     def _drain_locked(self) -> None:
-        while self._queue:
-            self._apply_locked(self._queue.popleft())
+        """Apply every queued command, oldest first (the simulation lock is held)."""
+        while True:
+            with self._queue_lock:
+                if not self._queue:
+                    return
+                command = self._queue.popleft()
+                command.started.set()
+            self._apply_locked(command)
 
     def _apply_locked(self, command: Command) -> None:
-        command.started.set()
         sim, sim_time = self._sim, self._sim.world.time
-        saved = checkpoint_of(sim)
+        saved = checkpoint_of(sim) if command.undo else None
         try:
             command.result = command.apply()
         except Exception as error:
-            if self._sim is sim:
+            if saved is not None and self._sim is sim:
                 restore(sim, saved)
             command.error = error
         finally:
@@ -517,10 +567,12 @@ class SimulationService:
         self._error = None
 
     def _publish(self) -> Snapshot:
+        previous = self._snapshot if self._snapshot_of is self._sim else None
+        self._snapshot_of = self._sim
         self._version += 1
         self._snapshot = build_snapshot(self._sim, version=self._version, running=self._running,
                                         sim_speed=self._speed, scenario=self._scenario.name, units=self._units,
-                                        error=self._error)
+                                        error=self._error, previous=previous)
         return self._snapshot
 
     def _record(self, events: list[dict[str, Any]]) -> None:
@@ -573,7 +625,8 @@ class SimulationService:
         frames = [f"{Path(frame.filename).name}:{frame.lineno} in {frame.name}"
                   for frame in traceback.extract_tb(error.__traceback__)[-6:]]
         message = f"{type(error).__name__}: {error}"
-        logger.error("step %d failed, simulation paused: %s", self._sim.world.step_index + 1, message)
+        logger.error("step %d failed, simulation paused: %s", self._sim.world.step_index + 1, message,
+                     exc_info=error)
         self._running = False
         self._error = message
         self._sim.events.clear()
@@ -600,13 +653,13 @@ class SimulationService:
             self._pacer.anchor(self._sim.world.time)
             self._meter.restart(self._sim.config.dt, self._speed)
             self._wake.set()
-        _, snapshot = self._submit("play", apply, source)
+        _, snapshot = self._submit("play", apply, source, undo=False)
         return self._summary(snapshot)
 
     def pause(self, source: str = "api") -> dict[str, Any]:
         def apply() -> None:
             self._running = False
-        _, snapshot = self._submit("pause", apply, source)
+        _, snapshot = self._submit("pause", apply, source, undo=False)
         return self._summary(snapshot)
 
     def set_speed(self, speed: float | str | None, source: str = "api") -> dict[str, Any]:
@@ -616,7 +669,7 @@ class SimulationService:
             self._speed = speed
             self._pacer.anchor(self._sim.world.time)
             self._meter.restart(self._sim.config.dt, speed)
-        _, snapshot = self._submit("set_speed", apply, source)
+        _, snapshot = self._submit("set_speed", apply, source, undo=False)
         return self._summary(snapshot)
 
     def step(self, count: int = 1, source: str = "api") -> dict[str, Any]:
@@ -632,13 +685,13 @@ class SimulationService:
                     break
                 done += 1
             return done
-        done, snapshot = self._submit("step", apply, source)
+        done, snapshot = self._submit("step", apply, source, undo=False)   # each step undoes itself
         return self._summary(snapshot, steps_done=done)
 
     def reset(self, source: str = "api") -> dict[str, Any]:
         """Back to t = 0 of the scenario currently loaded (as loaded)."""
         scenario = self._scenario
-        return self._swap(scenario, build_simulation(scenario), None, "reset", source)
+        return self._swap(scenario, simulation_of(scenario), None, "reset", source)
 
     def load(self, scenario: str | Scenario | dict[str, Any], paused: bool | None = None,
              source: str = "api") -> dict[str, Any]:
@@ -652,7 +705,7 @@ class SimulationService:
             scenario = parse_scenario(scenario)
         elif not isinstance(scenario, Scenario):
             raise FieldError("scenario", "must be a scenario name or a scenario")
-        return self._swap(scenario, build_simulation(scenario), paused, "scenario_loaded", source)
+        return self._swap(scenario, simulation_of(scenario), paused, "scenario_loaded", source)
 
     def _swap(self, scenario: Scenario, sim: Simulation, paused: bool | None, kind: str,
               source: str) -> dict[str, Any]:
@@ -729,16 +782,7 @@ class SimulationService:
             index = self._index(callsign)
             world, params = self._sim.world, self._sim.config.params
             old = (int(world.priority[index]), Mode(int(world.mode[index])))
-            new_priority = old[0] if priority is None else priority
-            if priority is None and mode_code is not None:
-                new_priority = 0 if mode_code != Mode.NORMAL else old[0]
-                if mode_code == Mode.NORMAL and new_priority == 0:
-                    raise FieldError("priority", "mode normal needs a priority >= 1")
-            try:
-                new = resolve_class(new_priority, mode_code if (mode_code is not None or priority is not None)
-                                    else old[1])
-            except ValueError as error:
-                raise FieldError("mode" if mode_code is not None else "priority", str(error)) from None
+            new = resolve_change(old, priority, mode_code)
             if goal is not None and math.hypot(*goal) + float(world.radius[index]) >= params.workspace_radius:
                 raise FieldError("target", f"({goal[0]:g}, {goal[1]:g}) is outside the sector "
                                  f"(|target| + radius must be < {params.workspace_radius:g})")
@@ -877,6 +921,7 @@ class SimulationService:
         """Store a new scenario (ScenarioError if invalid, ConflictError if the name exists)."""
         if not isinstance(scenario, Scenario):
             scenario = parse_scenario(scenario)
+        simulation_of(scenario)                       # it must also build, not only validate
         return self.catalog.add(scenario)
 
     # ------------------------------------------------------------------ status
@@ -893,7 +938,7 @@ class SimulationService:
         return {
             **self._summary(snapshot),
             "version": snapshot.version, "dt": snapshot.dt, "units": snapshot.units,
-            "duration": float(self._scenario.duration) if self._scenario.name == snapshot.scenario else None,
+            "duration": float(self._scenario.duration),
             "sector_radius": snapshot.sector_radius, "sensing_range": snapshot.sensing_radius,
             "length_unit": snapshot.length_unit, "speed_unit": snapshot.speed_unit,
             "aircraft": snapshot.size, "counts": snapshot.counts, "metrics": snapshot.metrics,

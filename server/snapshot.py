@@ -30,6 +30,22 @@ STATUS_NAME_TABLE = np.array([STATUS_NAMES[s] for s in sorted(STATUS_NAMES)], dt
 STUCK_SPEED_FRACTION = 0.01   # a controlled aircraft slower than this fraction of u_d, not arrived
 
 
+class RowIndex:
+    """callsign -> row for one set of world rows; built on first use, shared by every snapshot
+    taken while the set of rows in the world did not change (most of them)."""
+
+    def __init__(self, world_rows: np.ndarray, callsign: np.ndarray):
+        self.world_rows = world_rows
+        self.callsign = callsign
+        self._rows: dict[str, int] | None = None
+
+    def get(self, callsign: str) -> int | None:
+        rows = self._rows
+        if rows is None:
+            rows = self._rows = {str(name): index for index, name in enumerate(self.callsign.tolist())}
+        return rows.get(callsign)
+
+
 @dataclass(frozen=True, eq=False)
 class Snapshot:
     """The world at one step boundary.  Rows = entities in the world; arrays are read-only.
@@ -76,18 +92,15 @@ class Snapshot:
     params: NFParams
     error: str | None
     created: float
+    index: RowIndex
 
     @property
     def size(self) -> int:
         return int(self.callsign.shape[0])
 
-    @cached_property
-    def _row_of(self) -> dict[str, int]:
-        return {str(name): index for index, name in enumerate(self.callsign.tolist())}
-
     def row(self, callsign: str) -> int | None:
         """Row of a callsign in this snapshot, or None if it is not in the world."""
-        return self._row_of.get(callsign)
+        return self.index.get(callsign)
 
     def threats_of(self, row: int) -> list[str]:
         """Callsigns in the close threat set of the aircraft at ``row`` (those it yields to)."""
@@ -142,39 +155,53 @@ def run_metrics(sim: Simulation) -> dict[str, Any]:
     }
 
 
-def _counts(world_status: np.ndarray, priority: np.ndarray, mode: np.ndarray) -> dict[str, dict[str, int]]:
+def _counts(world_status: np.ndarray, priority: np.ndarray, mode_code: np.ndarray) -> dict[str, dict[str, int]]:
+    """Counts by status over every row ever in the world; by class and by mode over those in it."""
     by_status = np.bincount(world_status.astype(np.int64), minlength=len(STATUS_NAME_TABLE))
-    classes, class_counts = np.unique(priority, return_counts=True)
-    modes, mode_counts = np.unique(mode, return_counts=True)
+    by_class = np.bincount(priority, minlength=1) if priority.size else np.zeros(0, dtype=np.int64)
+    by_mode = np.bincount(mode_code, minlength=len(MODE_NAME_TABLE))
     return {
         "by_status": {str(STATUS_NAME_TABLE[i]): int(by_status[i]) for i in range(len(STATUS_NAME_TABLE))},
-        "by_class": {str(int(c)): int(n) for c, n in zip(classes, class_counts)},
-        "by_mode": {str(m): int(n) for m, n in zip(modes, mode_counts)},
+        "by_class": {str(int(c)): int(by_class[c]) for c in np.flatnonzero(by_class)},
+        "by_mode": {str(MODE_NAME_TABLE[m]): int(by_mode[m]) for m in np.flatnonzero(by_mode)},
     }
 
 
 def build_snapshot(sim: Simulation, *, version: int, running: bool, sim_speed: float | None, scenario: str,
-                   units: Units, error: str | None) -> Snapshot:
-    """Copy the rows in the world out of ``sim`` into a new read-only Snapshot."""
+                   units: Units, error: str | None, previous: Snapshot | None = None) -> Snapshot:
+    """Copy the rows in the world out of ``sim`` into a new read-only Snapshot.
+
+    ``previous``: the last snapshot of the same simulation; its callsign index is reused when the
+    rows in the world are the same.
+    """
     world, params = sim.world, sim.config.params
     rows = np.flatnonzero(in_world(world))
+    everyone = rows.size == world.size
+    if previous is not None and np.array_equal(previous.index.world_rows, rows):
+        index = previous.index
+    else:
+        index = RowIndex(_frozen(rows), _frozen(world.callsign[rows]))
     row_of = np.full(world.size, -1, dtype=np.int64)
     row_of[rows] = np.arange(rows.size)
 
-    mode_code = world.mode[rows].astype(np.int64)
-    priority = world.priority[rows].astype(np.int64)
+    def pick(array: np.ndarray) -> np.ndarray:
+        """The rows in the world, as a new array (a plain copy when every row is in it)."""
+        return array.copy() if everyone else array[rows]
+
+    mode_code = pick(world.mode).astype(np.int64)
+    priority = pick(world.priority).astype(np.int64)
     is_controlled = controlled(world)[rows]
     class_zero = priority == 0
     still = (mode_code == Mode.OBSTACLE) | (mode_code == Mode.MOVING_OBSTACLE)
-    position = world.position[rows]
-    target = world.target[rows]
-    bound = sim.bound[rows]
+    position = pick(world.position)
+    target = pick(world.target)
+    bound = pick(sim.bound)
     bound = np.where(still, np.nan, bound)
-    elapsed = world.time - world.spawn_time[rows]
-    holding = world.status[rows] == Status.HOLDING
-    used = np.where(holding & np.isfinite(world.arrival_time[rows]), world.arrival_time[rows], elapsed)
+    elapsed = world.time - pick(world.spawn_time)
+    holding = pick(world.status) == Status.HOLDING
+    used = np.where(holding & np.isfinite(pick(world.arrival_time)), pick(world.arrival_time), elapsed)
     time_left = np.where(class_zero, np.nan, bound - used)
-    phi = np.where(is_controlled, world.phi[rows], np.nan)
+    phi = np.where(is_controlled, pick(world.phi), np.nan)
 
     in_los = np.zeros(rows.size, dtype=bool)
     if sim.los_pairs:
@@ -182,42 +209,45 @@ def build_snapshot(sim: Simulation, *, version: int, running: bool, sim_speed: f
         in_los[pair_rows[pair_rows >= 0]] = True
 
     pairs = sim.last_threat_pairs
-    if pairs is not None and pairs.size:
+    if pairs is not None and pairs.size and everyone:
+        threat_owner, threat_other = pairs.owner.copy(), pairs.other.copy()
+    elif pairs is not None and pairs.size:
         owner, other = row_of[pairs.owner], row_of[pairs.other]
         keep = (owner >= 0) & (other >= 0)
         threat_owner, threat_other = owner[keep], other[keep]
     else:
         threat_owner = threat_other = np.zeros(0, dtype=np.int64)
 
-    heading_rad = world.heading[rows]
+    heading_rad = pick(world.heading)
     return Snapshot(
         version=version, step=int(world.step_index), time=float(world.time), running=running,
         sim_speed=sim_speed, dt=float(sim.config.dt), units=units.system, scenario=scenario,
         sector_radius=float(params.workspace_radius), sensing_radius=float(params.sensing_radius),
         length_unit=units.length_name, speed_unit=units.speed_name,
-        callsign=_frozen(world.callsign[rows]),
+        callsign=index.callsign,
         position=_frozen(position),
         heading_rad=_frozen(heading_rad),
         heading=_frozen(np.asarray(units.heading_out(heading_rad), dtype=float)),
-        speed=_frozen(np.asarray(units.speed_out(world.speed[rows]), dtype=float)),
-        desired_speed=_frozen(np.asarray(units.speed_out(world.desired_speed[rows]), dtype=float)),
+        speed=_frozen(np.asarray(units.speed_out(pick(world.speed)), dtype=float)),
+        desired_speed=_frozen(np.asarray(units.speed_out(pick(world.desired_speed)), dtype=float)),
         priority=_frozen(priority),
         mode=_frozen(MODE_NAME_TABLE[mode_code]),
-        status=_frozen(STATUS_NAME_TABLE[world.status[rows].astype(np.int64)]),
-        radius=_frozen(world.radius[rows]),
+        status=_frozen(STATUS_NAME_TABLE[pick(world.status).astype(np.int64)]),
+        radius=_frozen(pick(world.radius)),
         target=_frozen(target),
         phi=_frozen(phi),
         in_los=_frozen(in_los),
-        limited_steps=_frozen(world.limited_steps[rows].astype(np.int64)),
+        limited_steps=_frozen(pick(world.limited_steps).astype(np.int64)),
         bound=_frozen(bound),
         time_left=_frozen(time_left),
         distance_to_go=_frozen(np.hypot(position[:, 0] - target[:, 0], position[:, 1] - target[:, 1])),
-        max_deviation=_frozen(world.max_deviation[rows]),
+        max_deviation=_frozen(pick(world.max_deviation)),
         threat_owner=_frozen(np.ascontiguousarray(threat_owner, dtype=np.int64)),
         threat_other=_frozen(np.ascontiguousarray(threat_other, dtype=np.int64)),
         metrics=run_metrics(sim),
-        counts=_counts(world.status, priority, MODE_NAME_TABLE[mode_code]),
+        counts=_counts(world.status, priority, mode_code),
         params=params,
         error=error,
         created=wallclock.monotonic(),
+        index=index,
     )

@@ -1,0 +1,257 @@
+"""Load benchmark of the live service (not a test).
+
+For each traffic size (1k and 10k aircraft, random entry/exit fixes, dt = 1 s, real time) it starts
+`nfatc serve` as a separate process on a free loopback port, lets it warm up, then drives a
+bounded open-loop load with httpx from worker threads: ``--rate`` requests/s for ``--duration``
+seconds, mixed 50 % GET /api/aircraft/{cs}, 25 % GET /api/simulation, 25 % PATCH priority.  It
+prints p50 / p99 / max latency per endpoint and the runner's achieved step rate against real time
+(from /api/simulation), next to the targets:
+
+    p99 < 50 ms per endpoint at 1k aircraft;   the runner keeps real time (RTF >= 0.95) at 10k.
+
+    python bench/server_bench.py [--quick] [--json OUT] [--sizes N ...] [--rate R] [--duration S]
+
+--quick: 1k aircraft only, 8 s of load.  Loopback only (127.0.0.1); every loop is bounded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+from nav_core.generator import random_sector
+from nav_core.scenario import Scenario, dump_scenario
+
+REPO = Path(__file__).resolve().parent.parent
+HOST = "127.0.0.1"
+TARGET_P99_MS_1K = 50.0
+TARGET_RTF = 0.95
+STARTUP_TIMEOUT = 120.0
+WARMUP_S = 3.0
+WORKERS = 16
+ENDPOINTS = ("GET /api/aircraft/{cs}", "GET /api/simulation", "PATCH /api/aircraft/{cs}")
+MIX = (0.5, 0.25, 0.25)
+
+
+@dataclass
+class LoadResult:
+    latencies_ms: dict[str, list[float]] = field(default_factory=lambda: {name: [] for name in ENDPOINTS})
+    errors: dict[str, int] = field(default_factory=lambda: {name: 0 for name in ENDPOINTS})
+    sent: int = 0
+    wall_s: float = 0.0
+
+
+def traffic(n: int, seed: int = 7) -> Scenario:
+    """n aircraft crossing a sector sized for the same density as the bundled 50-aircraft one."""
+    return random_sector(n, seed=seed, sector_radius=60.0 * math.sqrt(n / 50.0), duration=36_000.0,
+                         name=f"bench_{n}")
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((HOST, 0))
+        return int(sock.getsockname()[1])
+
+
+class ServerProcess:
+    """`nfatc serve` in a child process, stopped with SIGTERM (killed if it does not stop)."""
+
+    def __init__(self, scenario_path: Path, log_path: Path):
+        self.port = free_port()
+        self.base = f"http://{HOST}:{self.port}"
+        self.log = open(log_path, "w", encoding="utf-8")
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "server.cli", "serve", "--host", HOST, "--port", str(self.port),
+             "--viewer-port", "0", "--scenario", str(scenario_path), "--speed", "1"],
+            cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def wait_ready(self) -> None:
+        deadline = time.monotonic() + STARTUP_TIMEOUT
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"server exited with {self.process.returncode}")
+            try:
+                if httpx.get(f"{self.base}/api/health", timeout=2.0).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.25)
+        raise RuntimeError("server did not come up")
+
+    def stop(self) -> float:
+        started = time.monotonic()
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout=10)
+        self.log.close()
+        return time.monotonic() - started
+
+
+def run_load(base: str, callsigns: list[str], rate: float, duration: float, seed: int = 1) -> LoadResult:
+    """Open loop: request i is due at start + i / rate; workers take them in order."""
+    total = int(rate * duration)
+    rng = random.Random(seed)
+    plan = [(rng.choices(ENDPOINTS, MIX)[0], rng.choice(callsigns), rng.randint(1, 3)) for _ in range(total)]
+    result = LoadResult()
+    lock = threading.Lock()
+    counter = iter(range(total))
+    clients = [httpx.Client(base_url=base, timeout=10.0) for _ in range(WORKERS)]
+    for client in clients:                       # connect (and build every client) before timing
+        client.get("/api/health")
+    start = time.monotonic() + 0.2
+
+    def worker(client: httpx.Client) -> None:
+        while True:
+            with lock:
+                index = next(counter, None)
+            if index is None:
+                return
+            delay = start + index / rate - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            endpoint, callsign, priority = plan[index]
+            sent = time.perf_counter()
+            try:
+                if endpoint == ENDPOINTS[0]:
+                    response = client.get(f"/api/aircraft/{callsign}")
+                elif endpoint == ENDPOINTS[1]:
+                    response = client.get("/api/simulation")
+                else:
+                    response = client.patch(f"/api/aircraft/{callsign}", json={"priority": priority})
+                ok = response.status_code == 200
+            except httpx.HTTPError:
+                ok = False
+            elapsed_ms = 1e3 * (time.perf_counter() - sent)
+            with lock:
+                result.sent += 1
+                if ok:
+                    result.latencies_ms[endpoint].append(elapsed_ms)
+                else:
+                    result.errors[endpoint] += 1
+
+    threads = [threading.Thread(target=worker, args=(client,), daemon=True) for client in clients]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(duration + 60.0)
+    result.wall_s = time.monotonic() - start
+    for client in clients:
+        client.close()
+    return result
+
+
+def at_next_step(client: httpx.Client, timeout: float = 10.0) -> tuple[float, dict[str, Any]]:
+    """(wall time, /api/simulation) just after the step counter changes: RTF windows that start
+    and end on step boundaries are exact even when dt is large (1 s here)."""
+    first = client.get("/api/simulation").json()
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        state = client.get("/api/simulation").json()
+        if state["step"] != first["step"]:
+            return time.monotonic(), state
+        time.sleep(0.005)
+    return time.monotonic(), client.get("/api/simulation").json()
+
+
+def bench_size(n: int, rate: float, duration: float, workdir: Path) -> dict[str, Any]:
+    scenario = traffic(n)
+    path = workdir / f"bench_{n}.yaml"
+    dump_scenario(scenario, path)
+    callsigns = [a.callsign for a in scenario.aircraft]
+    server = ServerProcess(path, workdir / f"server_{n}.log")
+    try:
+        server.wait_ready()
+        time.sleep(WARMUP_S)
+        with httpx.Client(base_url=server.base, timeout=10.0) as client:
+            wall_before, before = at_next_step(client)
+            load = run_load(server.base, callsigns, rate, duration)
+            reported = client.get("/api/simulation").json()      # the service's own view, under load
+            wall_after, after = at_next_step(client)
+    finally:
+        stop_s = server.stop()
+    span = wall_after - wall_before
+    endpoints = {}
+    for name in ENDPOINTS:
+        values = np.array(load.latencies_ms[name]) if load.latencies_ms[name] else np.array([np.nan])
+        endpoints[name] = {"count": len(load.latencies_ms[name]), "errors": load.errors[name],
+                           "p50_ms": float(np.percentile(values, 50)), "p99_ms": float(np.percentile(values, 99)),
+                           "max_ms": float(np.max(values))}
+    return {
+        "aircraft": n, "rate_target": rate, "rate_achieved": load.sent / max(load.wall_s, 1e-9), "duration_s": duration,
+        "endpoints": endpoints,
+        "runner": {"sim_s": after["time"] - before["time"], "wall_s": span,
+                   "rtf": (after["time"] - before["time"]) / span, "steps": after["step"] - before["step"],
+                   "reported_rtf": reported["achieved_rtf"], "step_ms": reported["step_cost"]["ms_per_step"],
+                   "us_per_agent_step": reported["step_cost"]["us_per_agent_step"],
+                   "snapshot_ms": reported["step_cost"]["snapshot_ms"], "lagging": reported["lagging"],
+                   "error": after["error"]},
+        "shutdown_s": stop_s,
+    }
+
+
+def print_table(results: list[dict[str, Any]]) -> None:
+    print()
+    print(f"{'aircraft':>8}  {'endpoint':<26} {'n':>5} {'err':>4} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}  target")
+    for r in results:
+        for name, e in r["endpoints"].items():
+            target = f"p99 < {TARGET_P99_MS_1K:g} ms" if r["aircraft"] <= 1000 else "-"
+            verdict = "" if target == "-" else ("  ok" if e["p99_ms"] < TARGET_P99_MS_1K and not e["errors"] else "  MISS")
+            print(f"{r['aircraft']:>8}  {name:<26} {e['count']:>5} {e['errors']:>4} {e['p50_ms']:>8.2f} "
+                  f"{e['p99_ms']:>8.2f} {e['max_ms']:>8.2f}  {target}{verdict}")
+    print()
+    print(f"{'aircraft':>8}  {'req/s':>6} {'sim s':>7} {'wall s':>7} {'RTF':>6} {'svc RTF':>7} {'step ms':>8} "
+          f"{'us/agent':>9} {'snap ms':>8} {'lagging':>7}  target")
+    for r in results:
+        u = r["runner"]
+        verdict = "ok" if u["rtf"] >= TARGET_RTF and not u["lagging"] and u["error"] is None else "MISS"
+        reported = "-" if u["reported_rtf"] is None else f"{u['reported_rtf']:.3f}"
+        print(f"{r['aircraft']:>8}  {r['rate_achieved']:>6.1f} {u['sim_s']:>7.1f} {u['wall_s']:>7.2f} {u['rtf']:>6.3f} "
+              f"{reported:>7} {u['step_ms']:>8.2f} {u['us_per_agent_step']:>9.2f} {u['snapshot_ms']:>8.2f} "
+              f"{str(u['lagging']):>7}  RTF >= {TARGET_RTF:g} (real time)  {verdict}")
+    print()
+    print("shutdown after SIGTERM: " + ", ".join(f"{r['aircraft']}: {r['shutdown_s']:.2f} s" for r in results))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="1k aircraft only, 8 s of load")
+    parser.add_argument("--json", dest="json_out", default=None, help="write the results here")
+    parser.add_argument("--rate", type=float, default=200.0, help="requests per second")
+    parser.add_argument("--duration", type=float, default=None, help="seconds of load per size")
+    parser.add_argument("--sizes", type=int, nargs="+", default=None, help="traffic sizes (default 1000 10000)")
+    args = parser.parse_args(argv)
+    sizes = args.sizes or ((1_000,) if args.quick else (1_000, 10_000))
+    duration = args.duration or (8.0 if args.quick else 20.0)
+    results = []
+    with tempfile.TemporaryDirectory(prefix="nfatc-bench-") as workdir:
+        for n in sizes:
+            print(f"{n} aircraft: {args.rate:g} req/s for {duration:g} s ...", flush=True)
+            results.append(bench_size(n, args.rate, duration, Path(workdir)))
+    print_table(results)
+    if args.json_out:
+        Path(args.json_out).write_text(json.dumps(results, indent=2), encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

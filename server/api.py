@@ -1,0 +1,321 @@
+"""The REST API and websocket stream under /api, plus the static operator console at /.
+
+Owns HTTP only: routing, request/response models (from :mod:`server.models`), the mapping of
+service errors to status codes, and the JSON shape of every error:
+``{"detail": [{"field": "priority", "message": "..."}]}``.  Handlers call the one
+:class:`~server.service.SimulationService`; they never touch the Simulation.
+
+    404 unknown callsign / scenario      409 duplicate, overlap, name taken
+    422 invalid value (names the field)  503 the runner did not take the command in time
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import re
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import APIRouter, Body, FastAPI, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from nav_core.scenario import ScenarioError
+
+from .models import (AircraftPatch, AircraftPatchResult, AircraftState, ErrorBody, EventsPage, FieldGrid, Health,
+                     LoadRequest, ModeName, Removed, RunState, ScenarioInfo, SimulationPatch, SimulationState,
+                     SpawnRequest, StatusName, StepRequest, ViewerInfo)
+from .service import ConflictError, FieldError, NotFoundError, ServiceBusy, SimulationService
+from .snapshot import Snapshot
+
+WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+STREAM_MAX_HZ = 10.0
+ERRORS: dict[int | str, dict[str, Any]] = {404: {"model": ErrorBody}, 409: {"model": ErrorBody},
+                                           422: {"model": ErrorBody}}
+_TYPE_TAG = re.compile(r"\[|^(constrained-|function-|lax-|json-or-python|tagged-union|nullable|union|chain)"
+                       r"|^(int|float|str|bool|dict|list|none|model|dataclass)$")
+
+
+# ---------------------------------------------------------------------------- error bodies
+def _field_path(parts: list[Any]) -> str:
+    out = ""
+    for part in parts:
+        out += f"[{part}]" if isinstance(part, int) else ("." if out else "") + str(part)
+    return out
+
+
+def validation_problems(errors: list[dict[str, Any]]) -> list[dict[str, str]]:
+    """FastAPI/pydantic errors as [{field, message}], one entry per field (union branches merged)."""
+    merged: dict[str, list[str]] = {}
+    for error in errors:
+        loc = list(error.get("loc", ()))
+        where = loc.pop(0) if loc and loc[0] in ("body", "query", "path", "header", "cookie") else "body"
+        parts: list[Any] = []
+        for part in loc:
+            if isinstance(part, str) and _TYPE_TAG.search(part):
+                break
+            parts.append(part)
+        if error.get("type") == "json_invalid":
+            field, message = "body", f"invalid JSON ({error.get('ctx', {}).get('error', 'decode error')})"
+        else:
+            field = _field_path(parts) or where
+            message = "unknown key" if error.get("type") == "extra_forbidden" else \
+                str(error.get("msg", "invalid")).removeprefix("Value error, ")
+        messages = merged.setdefault(field, [])
+        if message not in messages:
+            messages.append(message)
+    return [{"field": field, "message": " or ".join(messages)} for field, messages in merged.items()]
+
+
+def _error(status: int, problems: list[dict[str, str]]) -> JSONResponse:
+    return JSONResponse(status_code=status, content={"detail": problems})
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(RequestValidationError)
+    async def invalid_request(_: Request, error: RequestValidationError) -> JSONResponse:
+        return _error(422, validation_problems(list(error.errors())))
+
+    @app.exception_handler(FieldError)
+    async def invalid_value(_: Request, error: FieldError) -> JSONResponse:
+        return _error(422, error.problems)
+
+    @app.exception_handler(ScenarioError)
+    async def invalid_scenario(_: Request, error: ScenarioError) -> JSONResponse:
+        return _error(422, error.problems)
+
+    @app.exception_handler(NotFoundError)
+    async def not_found(_: Request, error: NotFoundError) -> JSONResponse:
+        return _error(404, [{"field": error.field, "message": error.message}])
+
+    @app.exception_handler(ConflictError)
+    async def conflict(_: Request, error: ConflictError) -> JSONResponse:
+        return _error(409, [{"field": error.field, "message": error.message}])
+
+    @app.exception_handler(ServiceBusy)
+    async def busy(_: Request, error: ServiceBusy) -> JSONResponse:
+        return _error(503, [{"field": "simulation", "message": str(error)}])
+
+
+def json_safe(value: Any) -> Any:
+    """Plain JSON values: NaN/inf -> None, numpy scalars -> Python, recursively."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, int):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    return str(value)
+
+
+# ---------------------------------------------------------------------------- stream
+class StreamEncoder:
+    """The compact websocket frame of a snapshot, encoded once per snapshot version."""
+
+    def __init__(self) -> None:
+        self._version = -1
+        self._text = ""
+
+    def encode(self, snapshot: Snapshot) -> str:
+        if snapshot.version != self._version:
+            self._text = json.dumps({
+                "type": "snapshot", "version": snapshot.version, "step": snapshot.step,
+                "time": round(snapshot.time, 3), "running": snapshot.running, "scenario": snapshot.scenario,
+                "callsign": snapshot.callsign.tolist(),
+                "x": snapshot.position[:, 0].round(4).tolist(), "y": snapshot.position[:, 1].round(4).tolist(),
+                "heading": snapshot.heading.round(1).tolist(), "speed": snapshot.speed.round(1).tolist(),
+                "priority": snapshot.priority.tolist(), "mode": snapshot.mode.tolist(),
+                "status": snapshot.status.tolist(), "in_los": snapshot.in_los.tolist(),
+            }, allow_nan=False)
+            self._version = snapshot.version
+        return self._text
+
+
+# ---------------------------------------------------------------------------- routes
+def _simulation_router(service: SimulationService) -> APIRouter:
+    router = APIRouter(tags=["simulation"], responses=ERRORS)
+
+    @router.get("/health", response_model=Health)
+    async def health() -> dict[str, Any]:
+        snapshot = service.snapshot()
+        return {"status": "ok", "step": snapshot.step, "time": snapshot.time}
+
+    @router.get("/simulation", response_model=SimulationState)
+    async def simulation() -> dict[str, Any]:
+        return json_safe(service.status())
+
+    @router.patch("/simulation", response_model=SimulationState)
+    def patch_simulation(body: SimulationPatch) -> dict[str, Any]:
+        """Change speed ("max" = as fast as possible), dt and controller gains (partial)."""
+        controller = body.controller.model_dump(exclude_none=True) if body.controller else None
+        if body.dt is not None or controller:
+            service.configure(dt=body.dt, controller=controller)
+        if body.speed is not None:
+            service.set_speed(body.speed)
+        return json_safe(service.status())
+
+    @router.post("/simulation/load", response_model=RunState)
+    def load(body: LoadRequest) -> dict[str, Any]:
+        """Load a scenario by name ({"scenario": name}) or inline ({"inline": {...}})."""
+        if (body.scenario is None) == (body.inline is None):
+            raise FieldError("scenario", "give exactly one of scenario (a name) or inline (a scenario)")
+        if body.scenario is not None:
+            return service.load(body.scenario, paused=body.paused)
+        try:
+            return service.load(body.inline, paused=body.paused)
+        except ScenarioError as error:
+            raise FieldError(problems=[{"field": f"inline.{p['field']}", "message": p["message"]}
+                                       for p in error.problems]) from None
+
+    @router.post("/simulation/start", response_model=RunState)
+    def start() -> dict[str, Any]:
+        return service.play()
+
+    @router.post("/simulation/pause", response_model=RunState)
+    def pause() -> dict[str, Any]:
+        return service.pause()
+
+    @router.post("/simulation/reset", response_model=RunState)
+    def reset() -> dict[str, Any]:
+        return service.reset()
+
+    @router.post("/simulation/step", response_model=RunState)
+    def step(body: Annotated[StepRequest | None, Body()] = None) -> dict[str, Any]:
+        """Advance count steps now (1..10000); the response says how many were done."""
+        return service.step((body or StepRequest()).count)
+
+    @router.get("/events", response_model=EventsPage)
+    async def events(since: Annotated[int, Query(ge=0)] = 0, type: Annotated[str | None, Query(max_length=64)] = None,
+                     limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> dict[str, Any]:
+        """Events after ``since`` (oldest first): loss_of_separation, arrival, exit, priority_change,
+        spawn, removed, left_sector, error, ... ; ask again with ``since=next_since``."""
+        page, next_since = service.events_page(since, type, limit)
+        return {"events": json_safe(page), "next_since": next_since}
+
+    return router
+
+
+def _scenario_router(service: SimulationService) -> APIRouter:
+    router = APIRouter(prefix="/scenarios", tags=["scenarios"], responses=ERRORS)
+
+    @router.get("", response_model=list[ScenarioInfo])
+    def list_scenarios() -> list[dict[str, str]]:
+        return service.scenario_catalog()
+
+    @router.get("/{name}")
+    def get_scenario(name: str) -> dict[str, Any]:
+        return json_safe(service.get_scenario(name).model_dump(mode="json", exclude_none=True))
+
+    @router.post("", response_model=ScenarioInfo, status_code=201)
+    def add_scenario(body: Annotated[dict[str, Any], Body(description="a scenario, as in scenarios/*.yaml")]) \
+            -> dict[str, str]:
+        return service.add_scenario(body)
+
+    return router
+
+
+def _aircraft_router(service: SimulationService) -> APIRouter:
+    router = APIRouter(prefix="/aircraft", tags=["aircraft"], responses=ERRORS)
+
+    @router.get("", response_model=list[AircraftState])
+    def list_aircraft(priority: Annotated[int | None, Query(ge=0, le=1000)] = None, mode: ModeName | None = None,
+                      status: StatusName | None = None) -> list[dict[str, Any]]:
+        return service.aircraft_list(priority=priority, mode=mode, status=status)
+
+    @router.post("", response_model=AircraftState, status_code=201)
+    def spawn(body: SpawnRequest) -> dict[str, Any]:
+        return service.spawn_aircraft(body)
+
+    @router.get("/{callsign}", response_model=AircraftState)
+    async def detail(callsign: str) -> dict[str, Any]:
+        return service.aircraft_detail(callsign)
+
+    @router.patch("/{callsign}", response_model=AircraftPatchResult)
+    def patch(callsign: str, body: AircraftPatch) -> dict[str, Any]:
+        target = None if body.target is None else (body.target.x, body.target.y)
+        return service.patch_aircraft(callsign, priority=body.priority, mode=body.mode, target=target,
+                                      speed=body.speed, source="api")
+
+    @router.delete("/{callsign}", response_model=Removed)
+    def remove(callsign: str) -> dict[str, Any]:
+        return service.remove_aircraft(callsign)
+
+    @router.get("/{callsign}/field", response_model=FieldGrid)
+    def field(callsign: str, size: Annotated[int, Query(ge=8, le=256)] = 64) -> dict[str, Any]:
+        """Phi of this aircraft over a size x size grid of the sector (heat map)."""
+        return service.field(callsign, size)
+
+    return router
+
+
+def _stream_route(app: FastAPI, service: SimulationService) -> None:
+    encoder = StreamEncoder()
+
+    @app.websocket("/api/stream")
+    async def stream(websocket: WebSocket, hz: float = STREAM_MAX_HZ) -> None:
+        """Compact snapshots of all aircraft, at most ``hz`` (<= 10) per second, only when changed."""
+        period = 1.0 / min(max(hz, 0.1), STREAM_MAX_HZ) if math.isfinite(hz) else 1.0 / STREAM_MAX_HZ
+        await websocket.accept()
+        closed = asyncio.Event()
+
+        async def watch() -> None:
+            try:
+                while (await websocket.receive())["type"] != "websocket.disconnect":
+                    pass
+            except Exception:
+                pass
+            finally:
+                closed.set()
+
+        watcher = asyncio.create_task(watch())
+        sent = -1
+        try:
+            while not closed.is_set():
+                snapshot = service.snapshot()
+                if snapshot.version != sent:
+                    await websocket.send_text(encoder.encode(snapshot))
+                    sent = snapshot.version
+                try:
+                    await asyncio.wait_for(closed.wait(), timeout=period)
+                except asyncio.TimeoutError:
+                    pass
+        except (WebSocketDisconnect, RuntimeError, OSError):
+            pass
+        finally:
+            watcher.cancel()
+
+
+def create_app(service: SimulationService, viewer_port: int | None = None) -> FastAPI:
+    """The FastAPI app around one service.  ``app.state.viewer_port`` may be set later."""
+    app = FastAPI(title="NF-ATC", version="0.1.0",
+                  description="Live air-traffic-control simulation with decentralised, prioritised "
+                              "navigation functions.  Display units are the scenario's.")
+    app.state.service = service
+    app.state.viewer_port = viewer_port
+    install_error_handlers(app)
+
+    api = APIRouter(prefix="/api")
+    api.include_router(_simulation_router(service))
+    api.include_router(_scenario_router(service))
+    api.include_router(_aircraft_router(service))
+
+    @api.get("/viewer", response_model=ViewerInfo, tags=["viewer"])
+    async def viewer(request: Request) -> dict[str, Any]:
+        """The port of the 3D viewer (viser) on this host, or null if it is not running."""
+        return {"port": request.app.state.viewer_port}
+
+    app.include_router(api)
+    _stream_route(app, service)
+    if WEB_DIR.is_dir():
+        app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="console")
+    return app

@@ -1,0 +1,129 @@
+"""`nfatc serve` as a real process: uvicorn on a free loopback port, HTTP + websocket, clean stop.
+
+Also the argument errors of serve_command (one line, exit code 2, nothing started).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from websockets.sync.client import connect
+
+from server.cli import main
+
+REPO = Path(__file__).resolve().parent.parent
+STARTUP_TIMEOUT = 60.0
+STOP_TIMEOUT = 5.0
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def start_server(*extra: str) -> tuple[subprocess.Popen, str]:
+    port = free_port()
+    process = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
+                                "--viewer-port", "0", "--scenario", "stream_crossing", *extra],
+                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + STARTUP_TIMEOUT
+    while True:
+        if process.poll() is not None:
+            pytest.fail(f"server exited early ({process.returncode}):\n{process.stdout.read()}")
+        try:
+            if httpx.get(f"{base}/api/health", timeout=2.0).status_code == 200:
+                return process, base
+        except httpx.HTTPError:
+            pass
+        if time.monotonic() > deadline:
+            process.kill()
+            pytest.fail("server did not come up")
+        time.sleep(0.2)
+
+
+def stop_server(process: subprocess.Popen, sig: signal.Signals) -> tuple[int, str]:
+    process.send_signal(sig)
+    try:
+        code = process.wait(timeout=STOP_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+        pytest.fail(f"server did not stop within {STOP_TIMEOUT} s of {sig.name}")
+    return code, process.stdout.read()
+
+
+def test_real_server_http_websocket_and_sigterm() -> None:
+    process, base = start_server("--speed", "max")
+    try:
+        with httpx.Client(base_url=base, timeout=10.0) as http:
+            health = http.get("/api/health").json()
+            assert health["status"] == "ok"
+            state = http.get("/api/simulation").json()
+            assert state["scenario"] == "stream_crossing" and state["running"] is True and state["speed"] == "max"
+            patched = http.patch("/api/aircraft/A5", json={"priority": 0, "mode": "emergency"})
+            assert patched.status_code == 200
+            assert patched.json()["aircraft"]["mode"] == "emergency" and patched.json()["applies_at_step"] > 0
+            assert http.patch("/api/aircraft/A5", json={"priority": -1}).status_code == 422
+            assert http.get("/api/viewer").json() == {"port": None}
+            later = http.get("/api/simulation").json()
+            assert later["step"] > health["step"] and later["error"] is None
+            changes = http.get("/api/events", params={"type": "priority_change"}).json()["events"]
+            assert [(e["callsign"], e["source"]) for e in changes] == [("A5", "api")]
+
+        with connect(base.replace("http", "ws") + "/api/stream", open_timeout=10) as stream:
+            first = json.loads(stream.recv(timeout=10))
+            second = json.loads(stream.recv(timeout=10))
+            assert first["callsign"] == ["A1", "A2", "A3", "A4", "A5"] and len(first["x"]) == 5
+            assert first["mode"][4] == "emergency" and second["version"] > first["version"]
+    except BaseException:
+        process.kill()
+        raise
+    code, output = stop_server(process, signal.SIGTERM)
+    assert code == 0, output
+    assert "stopped" in output
+
+
+def test_real_server_paused_stops_on_ctrl_c() -> None:
+    process, base = start_server("--paused")
+    try:
+        state = httpx.get(f"{base}/api/simulation", timeout=10.0).json()
+        assert state["running"] is False and state["step"] == 0
+        assert httpx.post(f"{base}/api/simulation/step", json={"count": 3}, timeout=10.0).json()["step"] == 3
+    except BaseException:
+        process.kill()
+        raise
+    code, output = stop_server(process, signal.SIGINT)
+    assert code == 0, output
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["serve", "--scenario", "no_such_scenario"], "no_such_scenario"),
+    (["serve", "--speed", "fast"], "--speed"),
+    (["serve", "--speed", "0"], "--speed"),
+    (["serve", "--port", "70000"], "--port"),
+])
+def test_bad_arguments_print_one_line_and_exit_2(argv: list[str], words: str, capsys) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and words in err
+
+
+def test_bad_scenario_file_names_the_field(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "broken.yaml"
+    path.write_text("name: broken\nsector_radius: 10\nsensing_range: 3\n"
+                    "aircraft:\n  - {callsign: X1, x: 0, y: 0, speed: -5, radius: 0.5, target: {x: 1, y: 1}}\n")
+    assert main(["serve", "--scenario", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "aircraft[0].speed" in err
