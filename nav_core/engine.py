@@ -22,7 +22,8 @@ exact arc for the applied (u, w).  Every step in which a limit binds is counted 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import copy
+from dataclasses import dataclass, field, fields
 from typing import Any, Callable
 
 import numpy as np
@@ -155,6 +156,8 @@ class Simulation:
     los_keys: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # pairs now in LoS
     los_events_controlled: int = 0
     los_events_uncontrolled: int = 0
+    boundary_violations: int = 0
+    max_events: int = 200_000                      # the log keeps the newest; counters keep totals
     min_clearance_controlled: float = float("inf")
     boundary_flags: np.ndarray | None = None
     last_limited: np.ndarray | None = None
@@ -189,6 +192,8 @@ class Simulation:
         event = {"seq": self._seq, "type": kind, "t": float(self.world.time), "step": int(self.world.step_index)}
         event.update(data)
         self.events.append(event)
+        if len(self.events) > self.max_events * 1.25:
+            del self.events[: len(self.events) - self.max_events]
         return event
 
     def los_rows(self) -> tuple[np.ndarray, np.ndarray]:
@@ -223,20 +228,63 @@ class Simulation:
                         from_priority=old_priority, to_priority=priority,
                         from_mode=MODE_NAMES[old_mode], to_mode=MODE_NAMES[mode])
 
-    def spawn(self, rows: World) -> None:
+    def spawn(self, rows: World, source: str = "api") -> None:
         """Append new entities (the caller validated them); the neighbour cache is rebuilt."""
         rows.spawn_time[:] = self.world.time
         self.world = concat(self.world, rows)
         self.cache.invalidate()
         self._resize_flags()
         for callsign in rows.callsign:
-            self.log("spawn", callsign=str(callsign))
+            self.log("spawn", callsign=str(callsign), source=source)
 
-    def remove(self, callsign: str, reason: str = "deleted") -> None:
+    def remove(self, callsign: str, reason: str = "deleted", source: str = "api") -> None:
         index = self.world.index_of(callsign)
         self.world.status[index] = Status.REMOVED
         self._forget_los(index)
-        self.log("removed", callsign=callsign, reason=reason)
+        self.log("removed", callsign=callsign, reason=reason, source=source)
+
+    def retarget(self, callsign: str, x: float, y: float, heading: float | None = None,
+                 source: str = "api") -> dict[str, Any]:
+        """A new target fix (and target heading; default: the bearing to it).  The straight line
+        for max_deviation restarts here; a holding aircraft sent elsewhere flies again."""
+        w = self.world
+        index = w.index_of(callsign)
+        w.target[index] = (x, y)
+        w.start_position[index] = w.position[index]
+        w.target_heading[index] = heading if heading is not None else \
+            np.arctan2(y - w.position[index, 1], x - w.position[index, 0])
+        if w.status[index] == Status.HOLDING and np.hypot(x - w.position[index, 0], y - w.position[index, 1]) \
+                > w.arrival_radius[index]:
+            w.status[index] = Status.ACTIVE
+            w.arrival_time[index] = np.nan
+        return self.log("aircraft_change", callsign=callsign, source=source, target={"x": float(x), "y": float(y)})
+
+    def set_desired_speed(self, callsign: str, speed: float, source: str = "api") -> dict[str, Any]:
+        """A new u_d (internal units, > 0); the time bound 1/(u_d eps) follows it."""
+        if not speed > 0:
+            raise ValueError("speed must be > 0")
+        index = self.world.index_of(callsign)
+        self.world.desired_speed[index] = speed
+        return self.log("aircraft_change", callsign=callsign, source=source, desired_speed=float(speed))
+
+    # ------------------------------------------------------------------ checkpoints
+    def checkpoint(self) -> dict[str, Any]:
+        """Copies of every mutable field, to undo a failed step or command with ``restore``."""
+        saved: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, (World, np.ndarray)):
+                value = value.copy()
+            elif isinstance(value, (list, set, dict)):
+                value = copy.copy(value)
+            saved[f.name] = value
+        return saved
+
+    def restore(self, saved: dict[str, Any]) -> None:
+        for name, value in saved.items():
+            setattr(self, name, value)
+        self.cache.invalidate()
+        self._eligible_key = None
 
     def _forget_los(self, index: int) -> None:
         keys = self.los_keys
@@ -256,7 +304,7 @@ class Simulation:
     def step(self) -> StepReport:
         """Advance the world by one dt, synchronously for every entity."""
         self._apply_scheduled()
-        world, params, limits, dt = self.world, self.config.params, self.config.limits, self.config.dt
+        world, params, dt = self.world, self.config.params, self.config.dt
         n_events = len(self.events)
         present = in_world(world)
         is_controlled = controlled(world)
@@ -393,6 +441,7 @@ class Simulation:
         # --- boundary: |q_i| + r_i > R_w ------------------------------------------------------
         outside = present & (np.hypot(world.position[:, 0], world.position[:, 1]) + world.radius > params.workspace_radius)
         for index in np.flatnonzero(outside & ~self.boundary_flags & is_controlled):
+            self.boundary_violations += 1
             self.log("boundary_violation", callsign=str(world.callsign[index]))
         self.boundary_flags = outside
         gone = np.flatnonzero(present & ~is_controlled & (world.mode != Mode.EMERGENCY)

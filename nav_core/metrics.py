@@ -78,7 +78,7 @@ def summary(sim: Simulation, wall_time: float | None = None, scenario_name: str 
         "max_speed_demand": _finite(np.max(w.max_speed_demand, initial=0.0)),
         "past_bound": sum(a["past_bound"] for a in aircraft),
         "stuck": sum(a["stuck"] for a in controlled),
-        "boundary_violations": sum(1 for e in sim.events if e["type"] == "boundary_violation"),
+        "boundary_violations": int(sim.boundary_violations),
         "aircraft": aircraft,
     }
     if wall_time is not None:

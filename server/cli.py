@@ -33,6 +33,8 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--viewer-port", type=int, default=8080, help="viser 3D viewer port (0: none)")
     serve.add_argument("--speed", default="1.0", help="real-time factor, or 'max' for as fast as possible")
     serve.add_argument("--paused", action="store_true", help="load the scenario but do not start the clock")
+    serve.add_argument("--scenario-store", default=None, metavar="DIR",
+                       help="directory where uploaded scenarios are kept (as YAML) across restarts")
     return parser
 
 

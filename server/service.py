@@ -25,8 +25,7 @@ import threading
 import time
 import traceback
 from collections import deque
-from copy import copy
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -38,7 +37,7 @@ from nav_core.field import field_on_grid
 from nav_core.scenario import (MODE_BY_NAME, AircraftSpec, Scenario, ScenarioError, Units, aircraft_rows,
                                build_simulation, bundled_scenarios, dump_scenario, load_scenario, parse_scenario,
                                problems_of)
-from nav_core.state import Mode, Status, World, in_world, resolve_class
+from nav_core.state import Mode, in_world, resolve_class
 
 from .snapshot import Snapshot, build_snapshot
 
@@ -157,29 +156,6 @@ def simulation_of(scenario: Scenario) -> Simulation:
 def _number(value: Any) -> float | None:
     value = float(value)
     return value if math.isfinite(value) else None
-
-
-# ---------------------------------------------------------------------------- checkpoints
-def checkpoint_of(sim: Simulation) -> dict[str, Any]:
-    """Copies of every mutable field of a Simulation (to undo a failed step or command)."""
-    saved: dict[str, Any] = {}
-    for f in fields(sim):
-        value = getattr(sim, f.name)
-        if isinstance(value, World):
-            value = value.copy()
-        elif isinstance(value, np.ndarray):
-            value = value.copy()
-        elif isinstance(value, (list, set, dict)):
-            value = copy(value)
-        saved[f.name] = value
-    return saved
-
-
-def restore(sim: Simulation, saved: dict[str, Any]) -> None:
-    for name, value in saved.items():
-        setattr(sim, name, value)
-    if sim.cache is not None:
-        sim.cache.invalidate()
 
 
 # ---------------------------------------------------------------------------- commands
@@ -544,12 +520,12 @@ class SimulationService:
 
     def _apply_locked(self, command: Command) -> None:
         sim, sim_time = self._sim, self._sim.world.time
-        saved = checkpoint_of(sim) if command.undo else None
+        saved = sim.checkpoint() if command.undo else None
         try:
             command.result = command.apply()
         except Exception as error:
             if saved is not None and self._sim is sim:
-                restore(sim, saved)
+                sim.restore(saved)
             command.error = error
         finally:
             self._collect_events(command.source)
@@ -598,7 +574,7 @@ class SimulationService:
     def _step_locked(self) -> bool:
         """One step on the live simulation; on any exception: undo it, pause, log the error."""
         sim = self._sim
-        saved = checkpoint_of(sim)
+        saved = sim.checkpoint()
         started = time.perf_counter()
         try:
             if self.before_step is not None:
@@ -610,7 +586,7 @@ class SimulationService:
                     self._fault_countdown = None
                     raise InjectedFault(self._fault_message)
         except Exception as error:
-            restore(sim, saved)
+            sim.restore(saved)
             self._fail(error)
             return False
         step_s = time.perf_counter() - started
@@ -793,23 +769,10 @@ class SimulationService:
             # ---- validated: change the world
             if new != old:
                 self._sim.set_class(callsign, new[0], new[1], source=source)
-            change: dict[str, Any] = {}
             if goal is not None:
-                world.target[index] = goal
-                world.start_position[index] = world.position[index]
-                world.target_heading[index] = math.atan2(goal[1] - world.position[index, 1],
-                                                         goal[0] - world.position[index, 0])
-                if world.status[index] == Status.HOLDING and \
-                        math.hypot(goal[0] - world.position[index, 0], goal[1] - world.position[index, 1]) \
-                        > world.arrival_radius[index]:
-                    world.status[index] = Status.ACTIVE
-                    world.arrival_time[index] = np.nan
-                change["target"] = {"x": goal[0], "y": goal[1]}
+                self._sim.retarget(callsign, goal[0], goal[1], source=source)
             if desired is not None:
-                world.desired_speed[index] = max(desired, 1e-12)
-                change["speed"] = speed
-            if change:
-                self._record([{"type": "aircraft_change", "callsign": callsign, "source": source, **change}])
+                self._sim.set_desired_speed(callsign, max(desired, 1e-12), source=source)
             return int(world.step_index) + 1
         applies_at, snapshot = self._submit("patch_aircraft", apply, source)
         return {"aircraft": self.aircraft_detail(callsign, snapshot), "applies_at_step": applies_at}
@@ -841,14 +804,14 @@ class SimulationService:
             if gap.size and gap.min() < 0:
                 other = world.callsign[present[int(np.argmin(gap))]]
                 raise ConflictError("x", f"({spec.x:g}, {spec.y:g}) overlaps {other}")
-            self._sim.spawn(aircraft_rows(self._scenario, [spec], spawn_time=world.time))
+            self._sim.spawn(aircraft_rows(self._scenario, [spec], spawn_time=world.time), source=source)
         _, snapshot = self._submit("spawn", apply, source)
         return self.aircraft_detail(spec.callsign, snapshot)
 
     def remove_aircraft(self, callsign: str, source: str = "api") -> dict[str, Any]:
         def apply() -> None:
             self._index(callsign)
-            self._sim.remove(callsign)
+            self._sim.remove(callsign, source=source)
         _, snapshot = self._submit("remove", apply, source)
         return {"callsign": callsign, "step": snapshot.step}
 
