@@ -219,7 +219,8 @@ def field_kernel_xy(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarr
 
     # --- obstacle functions over the close threat set ---------------------------------------
     # beta_ij = |q_i - q_j|^2 - r_ij^2 ;  g_ij = L(x), x = beta_ij / (R_s^2 - r_ij^2)
-    rij2 = radius_sum * radius_sum
+    rij = radius_sum + params.separation_buffer if params.separation_buffer else radius_sum
+    rij2 = rij * rij
     inv_scale = 1.0 / (R_s * R_s - rij2)
     x = (dx * dx + dy * dy - rij2) * inv_scale
     x[x < CONTACT_TOLERANCE] = 0.0                    # contact/overlap (to rounding): g_ij = 0

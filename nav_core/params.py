@@ -24,6 +24,9 @@ class NFParams:
     eps               eps   rate margin: dPhi_i/dt <= -eps U_i   (units 1/length)
     eps_omega         eps_w width of the heading-switch band for M_i
     k_phi             k_phi heading gain
+    separation_buffer       added to r_i + r_j inside the field only (not to the LoS test): the
+                            margin real speed and turn limits need, since the paper's guarantee
+                            assumes unbounded speed (0 = the paper's field exactly)
     """
 
     workspace_radius: float
@@ -34,6 +37,7 @@ class NFParams:
     eps: float = 0.004
     eps_omega: float = 0.1
     k_phi: float = 2.0
+    separation_buffer: float = 0.0
 
     def __post_init__(self) -> None:
         problems = []
@@ -53,6 +57,8 @@ class NFParams:
             problems.append("eps_omega must be > 0")
         if not self.k_phi > 0:
             problems.append("k_phi must be > 0")
+        if not 0 <= self.separation_buffer < self.sensing_radius:
+            problems.append("separation_buffer must be in [0, sensing_radius)")
         if problems:
             raise ValueError("; ".join(problems))
 

@@ -58,6 +58,7 @@ class ControllerSpec(Strict):
     eps: Positive | None = None          # 1/length; None: 0.8 * 2 min(d_i) / R_w^2 (spec's rule)
     eps_omega: Positive = 0.1
     k_phi: Positive = 2.0
+    separation_buffer: NonNegative = 0.0   # length added to r_i + r_j in the field only
 
 
 class LimitsSpec(Strict):
@@ -144,8 +145,10 @@ class Scenario(Strict):
             problems.append(("sensing_range", f"must be < sector_radius ({R_w:g})"))
         if self.aircraft:
             radius = np.array([a.radius for a in self.aircraft])
-            if R_s <= 2 * radius.max():
-                problems.append(("sensing_range", f"must be > 2 * max radius ({2 * radius.max():g})"))
+            need = 2 * radius.max() + self.controller.separation_buffer
+            if R_s <= need:
+                problems.append(("sensing_range", f"must be > 2 * max radius"
+                                 f"{' + separation_buffer' if self.controller.separation_buffer else ''} ({need:g})"))
         seen: dict[str, int] = {}
         for index, a in enumerate(self.aircraft):
             if a.callsign in seen:
@@ -310,7 +313,8 @@ def nf_params(scenario: Scenario) -> NFParams:
     c = scenario.controller
     return NFParams(workspace_radius=scenario.sector_radius, sensing_radius=scenario.sensing_range, k=c.k,
                     coop_threshold=c.coop_threshold, coop_max=c.coop_max,
-                    eps=c.eps if c.eps is not None else default_eps(scenario), eps_omega=c.eps_omega, k_phi=c.k_phi)
+                    eps=c.eps if c.eps is not None else default_eps(scenario), eps_omega=c.eps_omega, k_phi=c.k_phi,
+                    separation_buffer=c.separation_buffer)
 
 
 def motion_limits(scenario: Scenario) -> MotionLimits:
