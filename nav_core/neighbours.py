@@ -42,8 +42,11 @@ def candidate_pairs(position: np.ndarray, cutoff: float) -> tuple[np.ndarray, np
 
 
 def sort_into_rows(owner: np.ndarray, other: np.ndarray) -> PairList:
-    """Order directed pairs by owner and number them within each owner's row."""
-    order = stable_order(owner)
+    """Order directed pairs by owner (then threat) and number them within each owner's row.
+
+    The order fixes the order of the products G_i = prod g_ij, so the same configuration gives
+    bit-identical Phi whatever order the tree reported the pairs in."""
+    order = np.lexsort((other, owner))      # by owner, then threat: a deterministic product order
     owner, other = owner[order], other[order]
     if owner.size == 0:
         return PairList(owner, other, np.zeros(0, dtype=np.int64), 0)

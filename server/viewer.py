@@ -12,8 +12,10 @@ kind of object), the operator panel, and a daemon push thread.  It only *reads* 
 
 Scene: z up, ground plane z = 0, 1 scene unit = 1 length unit.  Aircraft are one batched mesh
 (a delta-wing arrow oriented by heading, coloured by priority class, magenta in loss of separation);
-obstacles one batched cylinder node; targets one point cloud; trails one line-segments node; the
-selected aircraft gets a selection ring, its sensing ring and lines to its close threat set.  Above
+obstacles one batched cylinder node; targets, trails, LoS rings and the selection (its ring, its
+sensing ring and lines to its close threat set) one line-segments node each; the Phi heat map of the
+selected aircraft an image on the ground plane.  Colours for meshes and lines are given in linear
+RGB (viser's convention), so the palette of viewer_scene is what appears on screen.  Above
 ``MESH_LIMIT`` aircraft the viewer degrades: aircraft become a point cloud, trails are dropped and
 the push rate is lowered.  A push is skipped when ``service.version`` did not change.
 """
@@ -31,7 +33,7 @@ import numpy as np
 
 from .viewer_scene import (BOUNDARY_COLOR, LOS_COLOR, OBSTACLE_COLOR, OBSTACLE_MODES, SELECT_COLOR, SENSING_COLOR,
                            THREAT_COLOR, aircraft_mesh, circle_segments, class_colors, cylinder_mesh,
-                           display_size, heading_quaternions, legend_html, phi_rgb, star_segments,
+                           display_size, heading_quaternions, legend_html, mesh_colors, phi_rgb, star_segments,
                            trail_segments)
 
 log = logging.getLogger(__name__)
@@ -52,6 +54,11 @@ def _fmt(value: Any, digits: int = 3, unit: str = "") -> str:
         return "∞" if v > 0 else "-∞"
     text = f"{v:.{digits}g}" if abs(v) < 10 ** digits else f"{v:.0f}"
     return f"{text} {unit}".strip()
+
+
+def _rgb(color) -> tuple[int, int, int]:
+    """A palette colour for viser's meshes and lines, which take linear RGB (see mesh_colors)."""
+    return tuple(int(v) for v in mesh_colors(color))
 
 
 def _sim_speed(snap) -> float | None:
@@ -86,7 +93,7 @@ class ViserViewer:
 
     def __init__(self, service: Any, host: str = "127.0.0.1", port: int = 8080, *, rate_hz: float = 20.0,
                  degraded_rate_hz: float = 5.0, panel_hz: float = 2.0, field_hz: float = 1.0,
-                 field_size: int = 64, label: str = "NF-ATC viewer"):
+                 field_size: int = 96, label: str = "NF-ATC viewer"):
         self.service = service
         self.host = host
         self.requested_port = port
@@ -120,6 +127,7 @@ class ViserViewer:
         self._aircraft_n = -1
         self._aircraft_rows = np.zeros(0, dtype=np.int64)
         self.shown_callsigns = np.zeros(0, dtype=object)    # callsign of each aircraft instance
+        self.aircraft_colors = np.zeros((0, 3), dtype=np.uint8)
         self._last_colors: np.ndarray | None = None
         self._last_scales: np.ndarray | None = None
         self._obstacles = None
@@ -148,6 +156,7 @@ class ViserViewer:
         self._panel_cache: dict[str, str] = {}
         self._snap = None
         self._symbol = 1.0
+        self._rows = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
 
     # ------------------------------------------------------------------ lifecycle
     @property
@@ -180,7 +189,12 @@ class ViserViewer:
         if self.server is not None:
             return self
         self.server = viser.ViserServer(host=self.host, port=self.requested_port, label=self.label, verbose=False)
-        self.server.scene.set_up_direction("+z")
+        scene = self.server.scene
+        scene.set_up_direction("+z")
+        # even, reflection-free lighting: a class colour must read the same anywhere on screen
+        scene.configure_environment_map(None, environment_intensity=0.0)
+        scene.configure_default_lights(False, cast_shadow=False)
+        scene.add_light_ambient("/light/ambient", intensity=math.pi)   # x albedo/pi = the palette
         self._build_gui()
         self._stop.clear()
         try:
@@ -211,8 +225,8 @@ class ViserViewer:
 
     # ------------------------------------------------------------------ push loop
     def _run(self) -> None:
-        next_tick = time.perf_counter()
         while not self._stop.is_set():
+            started = time.perf_counter()
             try:
                 self.push()
             except Exception as error:     # never let the thread die
@@ -227,12 +241,9 @@ class ViserViewer:
                     self.refresh_field()
             except Exception as error:
                 self._record_error(error)
+            # steady rate (the push's own cost included); a GUI command wakes the loop early
             period = 1.0 / (self.degraded_rate_hz if self.mode == "points" else self.rate_hz)
-            next_tick += period
-            now = time.perf_counter()
-            if next_tick < now:          # behind: no burst of catch-up pushes
-                next_tick = now
-            self._wake.wait(timeout=next_tick - now)
+            self._wake.wait(timeout=max(0.0, started + period - time.perf_counter()))
             self._wake.clear()
 
     def _record_error(self, error: BaseException) -> None:
@@ -256,6 +267,7 @@ class ViserViewer:
                 return False
             snap = self.service.snapshot()
             t0 = time.perf_counter()
+            self._rows = self._split(snap)          # (aircraft rows, obstacle rows) of this snapshot
             with self.server.atomic():
                 self._update_static(snap)
                 self._update_aircraft(snap)
@@ -293,18 +305,21 @@ class ViserViewer:
                        plane_color=(14, 19, 26), plane_opacity=1.0, fade_distance=12 * R,
                        infinite_grid=False, shadow_opacity=0.0, position=(0.0, 0.0, -0.002 * R))
         scene.add_line_segments("/boundary", circle_segments(np.zeros(2), R, 180, z=0.004 * R),
-                                BOUNDARY_COLOR, thickness=0.004 * R)
+                                _rgb(BOUNDARY_COLOR), thickness=0.004 * R)
+        # looking down at ~50 degrees from the south; aimed a little right of the centre so the
+        # sector sits clear of the control panel (which floats over the right of the canvas)
+        look_at, position = (0.22 * R, -0.05 * R, 0.0), (0.22 * R, -1.1 * R, 1.4 * R)
         camera = self.server.initial_camera
         camera.up = (0.0, 0.0, 1.0)
-        camera.look_at = (0.0, -0.05 * R, 0.0)
-        camera.position = (0.0, -1.25 * R, 1.55 * R)
+        camera.position = position
+        camera.look_at = look_at
         camera.near = 0.005 * R
         camera.far = 30.0 * R
         if not first:           # a new scenario: move the connected clients' cameras too
             for client in self.server.get_clients().values():
                 try:
-                    client.camera.look_at = (0.0, -0.05 * R, 0.0)
-                    client.camera.position = (0.0, -1.25 * R, 1.55 * R)
+                    client.camera.position = position     # position first: it moves the camera rigidly
+                    client.camera.look_at = look_at
                 except Exception:
                     pass
         # everything drawn from the old scenario goes
@@ -332,12 +347,39 @@ class ViserViewer:
         self._trail_dt = max(float(snap.dt), 0.8 * size / typical) if typical > 0 else 20 * float(snap.dt)
         self._symbol = size
 
-    def _split(self, snap) -> tuple[np.ndarray, np.ndarray]:
+    @staticmethod
+    def _split(snap) -> tuple[np.ndarray, np.ndarray]:
         obstacle = np.isin(np.asarray(snap.mode, dtype=object), OBSTACLE_MODES)
         return np.flatnonzero(~obstacle), np.flatnonzero(obstacle)
 
+    def _lines(self, attr: str, name: str, segments: np.ndarray, colors, thickness: float) -> None:
+        """One line-segments node kept in ``self.<attr>``: updated in place when its shape allows
+        (a new node costs far more than new points), re-created otherwise."""
+        colors = np.asarray(colors, dtype=np.uint8)
+        # pad to a power-of-two capacity with zero-length segments (on an existing vertex), so that a
+        # changing count (LoS pairs, threats, trails) rarely changes the node's shape
+        n = segments.shape[0]
+        capacity = max(16, 1 << max(0, n - 1).bit_length())
+        if n and capacity > n:
+            pad = np.repeat(segments[:1, :1, :], 2, axis=1)
+            segments = np.concatenate([segments, np.repeat(pad, capacity - n, axis=0)])
+            if colors.ndim == 3:
+                colors = np.concatenate([colors, np.repeat(colors[:1], capacity - n, axis=0)])
+        handle = getattr(self, attr)
+        if handle is not None and handle.points.shape == segments.shape and handle.colors.shape == colors.shape:
+            handle.points = segments
+            if not np.array_equal(handle.colors, colors):
+                handle.colors = colors
+            if not handle.visible:
+                handle.visible = True
+            return
+        if handle is not None:
+            handle.remove()
+        setattr(self, attr, self.server.scene.add_line_segments(name, segments, colors, thickness=thickness,
+                                                                thickness_units="screen"))
+
     def _update_aircraft(self, snap) -> None:
-        rows, _ = self._split(snap)
+        rows = self._rows[0]
         self._aircraft_rows = rows
         n = rows.size
         mode = "points" if n > self.MESH_LIMIT else "mesh"
@@ -349,6 +391,7 @@ class ViserViewer:
         positions = np.empty((n, 3), dtype=np.float32)
         positions[:, :2] = pos2
         self.shown_callsigns = np.asarray(snap.callsign, dtype=object)[rows]
+        self.aircraft_colors = colors          # the palette colour of each instance, as shown on screen
         scene = self.server.scene
         if mode != self.mode or n != self._aircraft_n:
             if self._aircraft is not None:
@@ -358,8 +401,8 @@ class ViserViewer:
                 vertices, faces = aircraft_mesh()
                 self._aircraft = scene.add_batched_meshes_simple(
                     "/aircraft", vertices, faces, batched_wxyzs=heading_quaternions(np.asarray(snap.heading_rad)[rows]),
-                    batched_positions=positions, batched_scales=scales, batched_colors=colors, lod="off",
-                    cast_shadow=False, receive_shadow=False, side="double", flat_shading=True)
+                    batched_positions=positions, batched_scales=scales, batched_colors=mesh_colors(colors), lod="off",
+                    cast_shadow=False, receive_shadow=False, side="double")
                 self._aircraft.on_click(self._on_aircraft_click)
             else:
                 positions[:, 2] = 0.01 * R
@@ -377,7 +420,7 @@ class ViserViewer:
                 self._aircraft.batched_scales = scales
                 self._last_scales = scales
             if self._last_colors is None or not np.array_equal(colors, self._last_colors):
-                self._aircraft.batched_colors = colors
+                self._aircraft.batched_colors = mesh_colors(colors)
                 self._last_colors = colors
         else:
             positions[:, 2] = 0.01 * R
@@ -387,7 +430,7 @@ class ViserViewer:
                 self._last_colors = colors
 
     def _update_obstacles(self, snap) -> None:
-        _, rows = self._split(snap)
+        rows = self._rows[1]
         self._obstacle_callsigns = np.asarray(snap.callsign, dtype=object)[rows]
         R = self._sector_radius
         radius = np.asarray(snap.radius, dtype=np.float64)[rows]
@@ -408,15 +451,15 @@ class ViserViewer:
             vertices, faces = cylinder_mesh()
             self._obstacles = self.server.scene.add_batched_meshes_simple(
                 "/obstacles", vertices, faces, batched_wxyzs=np.tile(np.float32([1, 0, 0, 0]), (rows.size, 1)),
-                batched_positions=positions, batched_scales=scales, batched_colors=OBSTACLE_COLOR, lod="off",
-                cast_shadow=False, receive_shadow=False, opacity=0.85)
+                batched_positions=positions, batched_scales=scales, batched_colors=mesh_colors(OBSTACLE_COLOR), lod="off",
+                cast_shadow=False, receive_shadow=False)
             self._obstacles.on_click(self._on_obstacle_click)
             self._obstacle_key = key
         else:
             self._obstacles.batched_positions = positions
 
     def _update_targets(self, snap) -> None:
-        rows, _ = self._split(snap)
+        rows = self._rows[0]
         flying = np.isin(np.asarray(snap.mode, dtype=object)[rows], ("normal", "emergency"))
         rows = rows[flying]
         target = np.asarray(snap.target, dtype=np.float64)[rows]
@@ -430,13 +473,19 @@ class ViserViewer:
             self._targets = None
         if rows.size == 0:
             return
-        points = np.zeros((rows.size, 3), dtype=np.float32)
-        points[:, :2] = target
-        points[:, 2] = 0.003 * self._sector_radius
-        colors = (class_colors(priority).astype(np.float32) * 0.8).astype(np.uint8)
-        self._targets = self.server.scene.add_point_cloud(
-            "/targets", points, colors, point_size=float(0.9 * self._symbol), point_shape="diamond",
-            precision="float32", point_shading="flat")
+        # a small "+" per target, in the dimmed class colour (distinct from the aircraft symbols)
+        arm = 0.45 * self._symbol
+        segments = np.zeros((rows.size, 2, 2, 3), dtype=np.float32)
+        segments[:, 0, 0, :2] = target - [arm, 0.0]
+        segments[:, 0, 1, :2] = target + [arm, 0.0]
+        segments[:, 1, 0, :2] = target - [0.0, arm]
+        segments[:, 1, 1, :2] = target + [0.0, arm]
+        segments[..., 2] = 0.003 * self._sector_radius
+        colors = mesh_colors((class_colors(priority).astype(np.float32) * 0.75).astype(np.uint8))
+        colors = np.ascontiguousarray(np.broadcast_to(colors[:, None, None, :], (rows.size, 2, 2, 3)))
+        self._targets = self.server.scene.add_line_segments(
+            "/targets", segments.reshape(-1, 2, 3), colors.reshape(-1, 2, 3), thickness=1.5,
+            thickness_units="screen")
 
     def _update_trails(self, snap) -> None:
         if self.mode != "mesh":
@@ -476,10 +525,7 @@ class ViserViewer:
         segments = trail_segments(self._trail_hist, self._trail_valid, z=0.002 * self._sector_radius)
         if segments.shape[0] == 0:
             return
-        if self._trails is not None:
-            self._trails.remove()
-        self._trails = self.server.scene.add_line_segments(
-            "/trails", segments, (110, 140, 170), thickness=1.2, thickness_units="screen")
+        self._lines("_trails", "/trails", segments, _rgb((110, 140, 170)), 1.2)
 
     def _update_alerts(self, snap) -> None:
         in_los = np.flatnonzero(np.asarray(snap.in_los, dtype=bool))
@@ -491,10 +537,7 @@ class ViserViewer:
         pos = np.asarray(snap.position, dtype=np.float64)[in_los]
         ring = display_size(np.asarray(snap.radius)[in_los], R) * 1.6
         segments = circle_segments(pos, ring, 24, z=0.01 * R)
-        if self._alerts is not None:
-            self._alerts.remove()
-        self._alerts = self.server.scene.add_line_segments("/alerts", segments, LOS_COLOR, thickness=2.5,
-                                                           thickness_units="screen")
+        self._lines("_alerts", "/alerts", segments, _rgb(LOS_COLOR), 2.5)
 
     def _update_selection(self, snap) -> None:
         with self._lock:
@@ -513,14 +556,11 @@ class ViserViewer:
         parts = [circle_segments(q, 1.7 * size, 32, z=0.012 * R),
                  circle_segments(q, float(snap.sensing_radius), 96, z=0.006 * R),
                  star_segments(q, np.asarray(snap.position, dtype=np.float64)[threats], z=0.01 * R)]
-        colors = [np.broadcast_to(np.uint8(c), (p.shape[0], 2, 3))
+        colors = [np.broadcast_to(mesh_colors(c), (p.shape[0], 2, 3))
                   for p, c in zip(parts, (SELECT_COLOR, SENSING_COLOR, THREAT_COLOR))]
         segments = np.concatenate(parts)
         color = np.ascontiguousarray(np.concatenate(colors))
-        if self._selection is not None:
-            self._selection.remove()
-        self._selection = self.server.scene.add_line_segments("/selection", segments, color, thickness=2.0,
-                                                              thickness_units="screen")
+        self._lines("_selection", "/selection", segments, color, 2.0)
         text = f"{callsign}  c{int(np.asarray(snap.priority)[row])}"
         position = (float(q[0]), float(q[1]), 0.05 * R)
         if self._label is None or self._label.text != text:
@@ -560,14 +600,22 @@ class ViserViewer:
             phi = phi[::-1]
         if xs[0] > xs[-1]:
             phi = phi[:, ::-1]
-        rgb = phi_rgb(phi[::-1])            # image row 0 = the top = largest y
+        xs, ys = np.sort(xs), np.sort(ys)
+        gx, gy = np.meshgrid(xs, ys)
+        inside = np.hypot(gx, gy) <= self._sector_radius
+        rgb = phi_rgb(phi, mask=inside, equalize=True)
+        # transparent outside the sector (Phi is 1 there by definition: nothing to see)
+        alpha = np.where(inside, 235, 0).astype(np.uint8)
+        # rows in increasing y: viser lays image row 0 along the plane's -y edge (checked on screen)
+        rgba = np.concatenate([rgb, alpha[..., None]], axis=2)
         width, height = abs(xs[-1] - xs[0]) + abs(dx), abs(ys[-1] - ys[0]) + abs(dy)
         center = (float(xs.mean()), float(ys.mean()), 0.001 * self._sector_radius)
-        self._field = self.server.scene.add_image("/phi_field", rgb, width, height, format="png",
+        self._field = self.server.scene.add_image("/phi_field", rgba, width, height, format="png",
                                                   position=center, cast_shadow=False, receive_shadow=False)
         finite = phi[np.isfinite(phi)]
-        self._set_panel("field", f"Phi map of **{callsign}**: {phi.shape[1]}×{phi.shape[0]} cells, "
-                                 f"min {_fmt(finite.min() if finite.size else float('nan'))}")
+        self._set_panel("field", f"Phi map of **{callsign}** ({phi.shape[1]}×{phi.shape[0]}, coloured by rank: "
+                                 f"dark = low): min {_fmt(finite.min() if finite.size else float('nan'))}, "
+                                 f"median {_fmt(np.median(finite) if finite.size else float('nan'))}")
 
     # ------------------------------------------------------------------ selection (also used by tests)
     def select(self, callsign: str | None) -> None:
@@ -598,8 +646,31 @@ class ViserViewer:
         self.select(callsign)
         return callsign
 
+    def select_at(self, ray_origin, ray_direction) -> str | None:
+        """Select the aircraft nearest to where a click ray meets the ground (within a few symbol
+        sizes); used when the client reports a click on the aircraft node without an instance."""
+        origin, direction = np.asarray(ray_origin, dtype=float), np.asarray(ray_direction, dtype=float)
+        snap = self._snap
+        if snap is None or abs(direction[2]) < 1e-9 or self._aircraft_rows.size == 0:
+            return None
+        t = -origin[2] / direction[2]
+        if t <= 0:
+            return None
+        ground = origin[:2] + t * direction[:2]
+        pos = np.asarray(snap.position, dtype=float)[self._aircraft_rows]
+        distance = np.hypot(pos[:, 0] - ground[0], pos[:, 1] - ground[1])
+        best = int(np.argmin(distance))
+        if distance[best] > 3.0 * float(display_size(np.asarray(snap.radius)[self._aircraft_rows][best:best + 1],
+                                                      self._sector_radius)[0]):
+            return None
+        return self.select_instance(best)
+
     def _on_aircraft_click(self, event) -> None:
-        self._guarded(event, "select", lambda: self.select_instance(event.instance_index))
+        def pick():
+            if event.instance_index is not None:
+                return self.select_instance(event.instance_index)
+            return self.select_at(event.ray_origin, event.ray_direction)
+        self._guarded(event, "select", pick)
 
     def _on_obstacle_click(self, event) -> None:
         def pick():
@@ -708,6 +779,9 @@ class ViserViewer:
         with self._lock:
             self.field_on = on
             self._last_field = 0.0
+        checkbox = self._gui.get("field_on")
+        if checkbox is not None and checkbox.value != on:
+            checkbox.value = on           # (its callback comes back here with the same value: no-op)
         if not on:
             with self._push_lock:
                 if self._field is not None:

@@ -23,7 +23,7 @@ CLASS_COLORS: dict[int, tuple[int, int, int]] = {
 }
 HIGH_CLASS_COLOR = (150, 150, 150)       # class >= 5
 LOS_COLOR = (255, 0, 255)                # loss of separation override (magenta)
-OBSTACLE_COLOR = (190, 50, 50)           # static / moving obstacles (class 0, cylinders)
+OBSTACLE_COLOR = (165, 40, 40)           # static / moving obstacles (class 0, cylinders)
 SELECT_COLOR = (255, 255, 255)           # selection ring
 SENSING_COLOR = (0, 220, 255)            # sensing ring of the selected aircraft
 THREAT_COLOR = (255, 210, 60)            # lines to the selected aircraft's close threat set
@@ -51,6 +51,14 @@ def class_colors(priority: np.ndarray, in_los: np.ndarray | None = None,
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
+def mesh_colors(srgb: np.ndarray) -> np.ndarray:
+    """Colours for viser's batched meshes, which treat per-instance colours as linear RGB (the
+    renderer then encodes to sRGB, which would wash the palette out): sRGB -> linear, uint8."""
+    c = np.asarray(srgb, dtype=np.float64) / 255.0
+    linear = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.clip(np.rint(linear * 255.0), 0, 255).astype(np.uint8)
+
+
 def legend_html() -> str:
     """The colour legend for the panel (swatches as inline-styled HTML)."""
     def swatch(rgb, text):
@@ -71,14 +79,14 @@ def legend_html() -> str:
 
 # ---------------------------------------------------------------------------- meshes
 def aircraft_mesh() -> tuple[np.ndarray, np.ndarray]:
-    """A flat delta-wing arrow pointing along +x, about 1.7 long and 1.6 wide, with a low ridge
-    so it shades.  Scale it by the aircraft's display size."""
+    """A flat delta-wing arrow pointing along +x, about 1.7 long and 1.6 wide, with a very low ridge
+    (an almost flat symbol reads as the same colour from every viewing angle).  Scale it by the aircraft's display size."""
     vertices = np.array([
         [1.00, 0.00, 0.00],    # 0 nose
         [-0.70, 0.80, 0.00],   # 1 left wing tip
         [-0.40, 0.00, 0.00],   # 2 tail notch
         [-0.70, -0.80, 0.00],  # 3 right wing tip
-        [-0.15, 0.00, 0.22],   # 4 ridge (top)
+        [-0.15, 0.00, 0.04],   # 4 ridge (top), nearly flat: even colour from any view
     ], dtype=np.float32)
     faces = np.array([
         [0, 4, 1], [1, 4, 2], [2, 4, 3], [3, 4, 0],   # top
@@ -114,8 +122,8 @@ def heading_quaternions(heading_rad: np.ndarray) -> np.ndarray:
 
 def display_size(radius: np.ndarray, sector_radius: float) -> np.ndarray:
     """Per-aircraft symbol scale: the protected radius, but never below a legible fraction of the
-    sector (1.2 % of R_w), so small aircraft in a big sector remain visible."""
-    return np.maximum(np.asarray(radius, dtype=np.float64), 0.012 * float(sector_radius)).astype(np.float32)
+    sector (1.2 % of R_w).  The symbol is drawn a little larger than the protected radius, so small aircraft in a big sector remain visible."""
+    return np.maximum(1.25 * np.asarray(radius, dtype=np.float64), 0.012 * float(sector_radius)).astype(np.float32)
 
 
 # ---------------------------------------------------------------------------- lines
@@ -166,13 +174,23 @@ _RAMP = np.array([
     [227, 89, 51], [249, 140, 10], [249, 201, 50], [252, 255, 164]], dtype=np.float64)
 
 
-def phi_rgb(phi: np.ndarray, gamma: float = 0.5) -> np.ndarray:
-    """Colour a Phi grid (values in [0, 1]; NaN = no data) as (H, W, 3) uint8.
+def phi_rgb(phi: np.ndarray, gamma: float = 1.0, mask: np.ndarray | None = None,
+            equalize: bool = False) -> np.ndarray:
+    """Colour a Phi grid (values in [0, 1]; NaN = no data) as (H, W, 3) uint8, dark = low Phi.
 
-    A gamma < 1 stretches the low values near the target, where the field's structure is."""
+    Linear by default (a gamma < 1 stretches the low values near the target).  ``equalize`` colours
+    by rank among the cells of ``mask`` (default: all finite cells) instead: in a large sector Phi
+    sits within a few per cent of 1 almost everywhere, and ranks show its structure (the valley to
+    the target, the rise around each close threat) whatever the scale."""
     phi = np.asarray(phi, dtype=np.float64)
     bad = ~np.isfinite(phi)
-    x = np.clip(np.where(bad, 1.0, phi), 0.0, 1.0) ** gamma
+    x = np.clip(np.where(bad, 1.0, phi), 0.0, 1.0)
+    if equalize:
+        use = ~bad if mask is None else (~bad & np.asarray(mask, dtype=bool))
+        if use.any():
+            ref = np.sort(x[use])
+            x = np.searchsorted(ref, x, side="right") / ref.size
+    x = x ** gamma
     pos = x * (len(_RAMP) - 1)
     lo = np.floor(pos).astype(int)
     hi = np.minimum(lo + 1, len(_RAMP) - 1)

@@ -179,7 +179,8 @@ def test_agents_beyond_sensing_range_are_ignored(config, data):
     assume(far)
     moved = q.copy()
     direction = (q[j] - q[i]) / np.hypot(*(q[j] - q[i]))
-    moved[j] = q[i] + direction * data.draw(st.floats(params.sensing_radius, params.sensing_radius + 10))
+    # strictly beyond R_s (a point placed at exactly R_s lands on either side of it by rounding)
+    moved[j] = q[i] + direction * data.draw(st.floats(params.sensing_radius * (1 + 1e-9), params.sensing_radius + 10))
     assume(np.hypot(*moved[j]) + radius[j] < R_W)
     gap = np.hypot(*(moved - moved[j]).T) - radius - radius[j]
     gap[j] = np.inf

@@ -18,7 +18,8 @@ import pytest
 from nav_core.state import Mode, resolve_class
 from server.viewer import ViserViewer
 from server.viewer_scene import (CLASS_COLORS, HIGH_CLASS_COLOR, LOS_COLOR, aircraft_mesh, circle_segments,
-                                 class_colors, cylinder_mesh, heading_quaternions, phi_rgb, trail_segments)
+                                 class_colors, cylinder_mesh, heading_quaternions, mesh_colors, phi_rgb,
+                                 trail_segments)
 
 MODE_BY_NAME = {"normal": Mode.NORMAL, "faulty": Mode.FAULTY, "emergency": Mode.EMERGENCY,
                 "obstacle": Mode.OBSTACLE, "moving_obstacle": Mode.MOVING_OBSTACLE}
@@ -189,8 +190,10 @@ def test_viewer_starts_on_port_0_and_draws(viewer_factory):
     assert viewer._aircraft.batched_positions.shape == (5, 3)
     assert list(viewer.shown_callsigns) == ["A1", "A2", "A3", "A4", "A5"]
     assert viewer._obstacles is not None and viewer._obstacles.batched_positions.shape == (2, 3)
-    colors = viewer._aircraft.batched_colors
+    colors = viewer.aircraft_colors
     assert all(tuple(c) == CLASS_COLORS[1] for c in colors)
+    # viser's batched meshes take linear RGB: the node holds the linearised palette
+    assert np.array_equal(viewer._aircraft.batched_colors, mesh_colors(colors))
     # the push thread runs and follows the version
     service.advance()
     deadline = time.time() + 5
@@ -220,14 +223,14 @@ def test_priority_change_and_los_recolour(viewer_factory):
     viewer.set_priority(0, "A2")               # through the service, as the viewer
     assert service.calls[-1] == ("patch_aircraft", "A2", 0, None, "viewer")
     viewer.push(force=True)
-    colors = viewer._aircraft.batched_colors
+    colors = viewer.aircraft_colors
     assert tuple(colors[1]) == CLASS_COLORS[0]
     viewer.set_priority(3, "A3")
     with service.lock:
         service.in_los[0] = True
         service.version += 1
     viewer.push(force=True)
-    colors = viewer._aircraft.batched_colors
+    colors = viewer.aircraft_colors
     assert tuple(colors[0]) == LOS_COLOR and tuple(colors[2]) == CLASS_COLORS[3]
     assert viewer._alerts is not None and viewer._alerts.visible
 
@@ -293,7 +296,7 @@ def test_phi_heat_map(viewer_factory):
     viewer._toggle_field(True)
     viewer.refresh_field()
     assert viewer._field is not None and viewer._field.visible
-    assert viewer._field.render_width == pytest.approx(40.0 * 64 / 63, rel=1e-3)
+    assert viewer._field.render_width == pytest.approx(40.0 * 96 / 95, rel=1e-3)
     service.patch_aircraft("A2", priority=0)
     viewer.select("A2")
     viewer.refresh_field()                 # class 0 has no field: a message, no crash
@@ -317,8 +320,9 @@ def test_degrades_above_2000(viewer_factory):
     assert v2.mode == "mesh"
 
 
-def _measure(n: int, pushes: int = 30) -> tuple[float, float]:
-    """Server-side cost of a push at N aircraft: (mean ms, achievable Hz)."""
+def _measure(n: int, pushes: int = 30, loop_seconds: float = 1.5) -> tuple[float, float, float, str]:
+    """At N aircraft: (mean push ms, achievable Hz = 1000 / mean, Hz the push loop really ran at while
+    a fake simulation advanced at ~100 Hz, the viewer's mode)."""
     service = FakeService(n=n, sector_radius=max(20.0, 2.0 * np.sqrt(n)))
     viewer = ViserViewer(service, port=0, rate_hz=1e-3)      # the thread idles: we push by hand
     viewer.start()
@@ -334,7 +338,24 @@ def _measure(n: int, pushes: int = 30) -> tuple[float, float]:
             viewer.push()
             costs.append((time.perf_counter() - t0) * 1000)
         mean = float(np.mean(costs[3:]))
-        return mean, 1000.0 / mean
+        # now the real loop (20 Hz target; 5 Hz in the degraded mode)
+        viewer.rate_hz = 20.0
+        viewer._push_times.clear()           # forget the hand-made pushes above
+        stop = threading.Event()
+
+        def sim():
+            while not stop.is_set():
+                service.advance(0.05)
+                time.sleep(0.01)
+
+        thread = threading.Thread(target=sim, daemon=True)
+        thread.start()
+        viewer._wake.set()
+        time.sleep(loop_seconds)
+        rate = viewer.push_rate_hz
+        stop.set()
+        thread.join()
+        return mean, 1000.0 / mean, rate, viewer.mode
     finally:
         viewer.stop()
 
@@ -342,29 +363,104 @@ def _measure(n: int, pushes: int = 30) -> tuple[float, float]:
 def test_push_rate_reported():
     lines = []
     for n in (100, 1000, 2000, 5000):
-        mean_ms, hz = _measure(n)
-        lines.append(f"N={n:5d}: push {mean_ms:6.2f} ms -> up to {hz:7.1f} Hz server-side")
-        assert hz > 0
-    # and the real loop at N=2000 (target 20 Hz), measured by the viewer itself
-    service = FakeService(n=2000, sector_radius=90.0)
+        mean_ms, capacity, rate, mode = _measure(n)
+        lines.append(f"N={n:5d} ({mode:6s}): push {mean_ms:5.2f} ms (up to {capacity:6.0f} Hz); "
+                     f"loop ran at {rate:4.1f} Hz (target {5 if mode == 'points' else 20})")
+        assert capacity > 0 and rate > 0
+    print("\nviewer push rates (server side, no browser attached):\n  " + "\n  ".join(lines))
+
+
+def test_colours_are_sent_only_when_they_change(viewer_factory):
+    service = FakeService(n=10)
+    viewer = viewer_factory(service)
+    viewer.push(force=True)
+    before = viewer._last_colors
+    service.advance()
+    viewer.push()
+    assert viewer._last_colors is before                   # same classes: no colour update sent
+    service.patch_aircraft("A3", priority=4)
+    viewer.push()
+    assert viewer._last_colors is not before and tuple(viewer.aircraft_colors[2]) == CLASS_COLORS[4]
+
+
+# ---------------------------------------------------------------------------- with the real service
+@pytest.fixture
+def real_service():
+    from nav_core.scenario import load_scenario
+    from server.service import SimulationService
+
+    service = SimulationService(load_scenario("stream_crossing"), speed=1.0, paused=True)
+    service.start_runner()
+    yield service
+    service.stop_runner()
+
+
+def test_real_service_commands_are_marked_viewer(viewer_factory, real_service):
+    viewer = viewer_factory(real_service)
+    assert viewer.mode == "mesh" and sorted(viewer.shown_callsigns) == ["A1", "A2", "A3", "A4", "A5"]
+    index = list(viewer.shown_callsigns).index("A5")
+    assert viewer.select_instance(index) == "A5"
+    viewer.set_priority(3)
+    viewer.push()
+    assert tuple(viewer.aircraft_colors[index]) == CLASS_COLORS[3]
+    viewer.declare_emergency()
+    viewer.push()
+    assert tuple(viewer.aircraft_colors[index]) == CLASS_COLORS[0]
+    changes = [e for e in real_service.events(type="priority_change")]
+    assert [(e["callsign"], e["to_priority"], e["source"]) for e in changes] == [("A5", 3, "viewer"), ("A5", 0, "viewer")]
+    # errors from the real service: unknown callsign (KeyError) and a bad value (ValueError)
+    event = SimpleNamespace(client=None, client_id=None, target=None)
+    assert viewer._guarded(event, "set class", lambda: viewer.set_priority(2, "NOPE")) is None
+    assert "NOPE" in viewer._gui["message"].content
+    assert viewer._guarded(event, "set class", lambda: viewer.set_priority(-4, "A1")) is None
+    assert "priority" in viewer._gui["message"].content
+    # the clock buttons and the heat map go through the service too
+    viewer._clock("Step")
+    assert real_service.snapshot().step == 1
+    viewer.select("A1")
+    viewer._toggle_field(True)
+    viewer.refresh_field()
+    assert viewer._field is not None and viewer._field.visible
+    viewer.refresh_panel()
+    assert "A1" in viewer._gui["selected"].content
+
+
+def test_real_service_load_rebuilds_the_scene(viewer_factory, real_service):
+    viewer = viewer_factory(real_service)
+    viewer.select("A2")
+    viewer._load("sector_random_50")
+    viewer.push()
+    assert viewer.selected is None
+    assert viewer._static_key[0] == "sector_random_50" and viewer.shown_callsigns.size == 50
+    viewer.refresh_panel()
+    assert "sector_random_50" in viewer._gui["status"].content
+
+
+def test_push_rate_with_real_service_running_at_max_speed():
+    """N=2000 with the real runner stepping as fast as it can in the same process (a reported figure)."""
+    from nav_core.generator import uniform_traffic
+    from server.service import SimulationService
+
+    service = SimulationService(uniform_traffic(2000, seed=3), speed=None, paused=False)
+    service.start_runner()
     viewer = ViserViewer(service, port=0).start()
-    stop = threading.Event()
-
-    def sim():
-        while not stop.is_set():
-            service.advance(0.05)
-            time.sleep(0.01)
-
-    t = threading.Thread(target=sim, daemon=True)
-    t.start()
     try:
-        time.sleep(2.0)
-        rate = viewer.push_rate_hz
-        lines.append(f"N= 2000 loop: {rate:.1f} Hz measured by the viewer (target 20), "
-                     f"last push {viewer.last_push_ms:.2f} ms")
-        assert rate > 0
+        time.sleep(3.0)
+        rate, steps = viewer.push_rate_hz, service.snapshot().step
+        print(f"\nN=2000, real runner at max speed ({steps} steps in 3 s): viewer {rate:.1f} Hz, "
+              f"mean push {viewer.mean_push_ms:.2f} ms")
+        assert viewer.pushes > 1 and viewer.errors == 0
     finally:
-        stop.set()
-        t.join()
         viewer.stop()
-    print("\nviewer push rates:\n  " + "\n  ".join(lines))
+        service.stop_runner()
+
+
+def test_click_without_instance_selects_the_nearest_aircraft(viewer_factory):
+    service = FakeService(n=4)
+    viewer = viewer_factory(service)
+    x, y = service.position[2]
+    # a ray from above, slightly off the aircraft, as a click on the node without an instance index
+    assert viewer.select_at((x + 0.2, y - 1.0, 5.0), (0.0, 0.2, -1.0)) == "A3"
+    assert viewer.selected == "A3"
+    assert viewer.select_at((100.0, 100.0, 5.0), (0.0, 0.0, -1.0)) is None       # nothing near
+    assert viewer.select_at((0.0, 0.0, 5.0), (0.0, 0.0, 1.0)) is None            # looking up

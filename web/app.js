@@ -207,7 +207,8 @@ function makeRow(a) {
   for (const c of CLASS_CHOICES) {
     const opt = document.createElement("option");
     opt.value = String(c);
-    opt.textContent = c === 0 ? "0 · emergency" : String(c);
+    opt.textContent = String(c);
+    if (c === 0) opt.title = "class 0: emergency (everyone avoids it)";
     select.appendChild(opt);
   }
   select.addEventListener("change", () => {
@@ -264,6 +265,9 @@ function updateRow(tr, a) {
     tr._cells.mode.textContent = mode;
     tr._cells.mode.className = `mode mode-${mode}`;
   }
+  const button = tr.querySelector("button.emergency");
+  const cannot = mode === "emergency" || mode === "obstacle" || mode === "moving_obstacle";
+  if (button.disabled !== cannot) button.disabled = cannot;
   setText(tr, "status", String(a.status ?? ""));
   setText(tr, "speed", fmtSpeed(a.speed));
   setText(tr, "phi", fmt(a.phi, 3));
@@ -315,7 +319,7 @@ async function patchAircraft(callsign, body) {
   } finally {
     state.pending.delete(callsign);
   }
-  await refreshAircraft();
+  await Promise.all([refreshAircraft(), refreshSimulation()]);
 }
 
 async function refreshAircraft() {

@@ -1,0 +1,340 @@
+"""The operator console and the 3D viewer in a real browser (Debian's chromium through Playwright).
+
+One real uvicorn (in a thread) serves the real app (create_app + SimulationService) with the viser
+viewer on its own free loopback port; the scenario is stream_crossing, paused, so what is on screen
+is deterministic.  Screenshots are saved under a temporary directory whose path is printed; with
+NFATC_UPDATE_SCREENSHOT=1 the console+viewer picture is also copied to docs/screenshot.png.
+
+Skipped when chromium or the playwright package is missing, unless NFATC_REQUIRE_BROWSER=1 (CI),
+where that is a failure.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import socket
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.browser
+
+REPO = Path(__file__).resolve().parent.parent
+CHROMIUM = os.environ.get("NFATC_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
+# WebGL2 through SwiftShader in headless chromium; never --disable-software-rasterizer (kills WebGL)
+CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+VIEWPORT = {"width": 1400, "height": 850}
+
+
+def _missing(reason: str):
+    if os.environ.get("NFATC_REQUIRE_BROWSER"):
+        pytest.fail(f"browser tests required (NFATC_REQUIRE_BROWSER) but {reason}")
+    pytest.skip(reason)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def wait_for(predicate, timeout: float = 10.0, interval: float = 0.1, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value is not None and value is not False and (isinstance(value, np.ndarray) or value):
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(interval)
+
+
+# ---------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def artefacts():
+    path = Path(tempfile.mkdtemp(prefix="nfatc-browser-"))
+    print(f"\nbrowser test screenshots: {path}")
+    return path
+
+
+@pytest.fixture(scope="module")
+def live():
+    """service + viewer + real uvicorn on free loopback ports."""
+    import uvicorn
+
+    from nav_core.scenario import load_scenario
+    from server.api import create_app
+    from server.service import SimulationService
+    from server.viewer import ViserViewer
+
+    service = SimulationService(load_scenario("stream_crossing"), speed=1.0, paused=True)
+    service.start_runner()
+    viewer = ViserViewer(service, host="127.0.0.1", port=0).start()
+    app = create_app(service, viewer_port=viewer.port)
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="off"))
+    thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
+    thread.start()
+    base = f"http://127.0.0.1:{port}"
+    http = httpx.Client(base_url=base, timeout=10.0)
+
+    def up():
+        try:
+            return http.get("/api/health").status_code == 200
+        except httpx.HTTPError:
+            return False
+
+    wait_for(up, 30.0, what="uvicorn")
+    yield {"service": service, "viewer": viewer, "base": base, "http": http,
+           "viewer_url": f"http://127.0.0.1:{viewer.port}/"}
+    http.close()
+    server.should_exit = True
+    thread.join(5.0)
+    viewer.stop()
+    service.stop_runner()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not Path(CHROMIUM).exists():
+        _missing(f"no chromium at {CHROMIUM} (apt-get install -y chromium)")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        _missing("the playwright package is not installed (pip install playwright)")
+    profile = tempfile.mkdtemp(prefix="nfatc-chromium-")
+    with sync_playwright() as p:
+        context = p.chromium.launch_persistent_context(profile, executable_path=CHROMIUM, headless=True,
+                                                       args=CHROMIUM_FLAGS, viewport=VIEWPORT)
+        try:
+            yield context
+        finally:
+            context.close()
+            shutil.rmtree(profile, ignore_errors=True)
+
+
+@pytest.fixture
+def page(browser):
+    page = browser.new_page()
+    page.console_lines = []
+    page.on("console", lambda message: page.console_lines.append(message.text))
+    yield page
+    page.close()
+
+
+def reset_world(live) -> None:
+    """stream_crossing, paused at t = 0, every aircraft in its scenario class."""
+    http = live["http"]
+    assert http.post("/api/simulation/pause").status_code == 200
+    assert http.post("/api/simulation/load", json={"scenario": "stream_crossing", "paused": True}).status_code == 200
+    live["viewer"].select(None)
+
+
+def image_of(png: bytes) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int64)
+
+
+def share_of_class(pixels: np.ndarray, cls: int) -> float:
+    """Fraction of pixels whose nearest colour, among the background and the class palette, is the
+    colour of class ``cls`` (robust to the renderer's shading of the exact palette values)."""
+    from server.viewer_scene import CLASS_COLORS, HIGH_CLASS_COLOR
+
+    palette = np.array([(14, 19, 26)] + [CLASS_COLORS[k] for k in sorted(CLASS_COLORS)] + [HIGH_CLASS_COLOR])
+    flat = pixels.reshape(-1, 3)
+    nearest = np.argmin(((flat[:, None, :] - palette[None, :, :]) ** 2).sum(axis=2), axis=1)
+    return float((nearest == cls + 1).mean())
+
+
+# ---------------------------------------------------------------------------- console
+def test_console_lists_the_aircraft(live, page, artefacts):
+    reset_world(live)
+    page.goto(live["base"] + "/")
+    page.wait_for_selector('tr[data-callsign="A5"]', timeout=15000)
+    callsigns = page.eval_on_selector_all("#aircraft-body tr", "rows => rows.map(r => r.dataset.callsign)")
+    assert sorted(callsigns) == ["A1", "A2", "A3", "A4", "A5"]
+    assert page.locator('tr[data-callsign="A5"] td.cls').inner_text().strip() == "2"
+    assert page.locator('tr[data-callsign="A5"] select.priority').input_value() == "2"
+    assert page.locator("#scenario-select").input_value() == "stream_crossing"
+    page.wait_for_function("document.querySelector('#m-state').textContent === 'paused'", timeout=10000)
+    # sorting by class (click the header twice: descending puts the class-2 aircraft first)
+    page.click('th[data-sort="priority"]')
+    page.click('th[data-sort="priority"]')
+    assert page.eval_on_selector("#aircraft-body tr", "r => r.dataset.callsign") == "A5"
+    # the filter box
+    page.fill("#filter", "A3")
+    page.wait_for_function("document.querySelectorAll('#aircraft-body tr').length === 1")
+    page.fill("#filter", "")
+    page.wait_for_function("document.querySelectorAll('#aircraft-body tr').length === 5")
+    assert page.locator("#error-banner").is_hidden()
+    page.screenshot(path=str(artefacts / "console.png"))
+
+
+def test_console_priority_change_goes_to_the_api(live, page):
+    reset_world(live)
+    page.goto(live["base"] + "/")
+    page.wait_for_selector('tr[data-callsign="A5"] select.priority', timeout=15000)
+    page.select_option('tr[data-callsign="A5"] select.priority', "3")
+    http = live["http"]
+    wait_for(lambda: http.get("/api/aircraft/A5").json()["priority"] == 3, 10.0, what="A5 in class 3")
+    page.wait_for_function("document.querySelector('tr[data-callsign=\"A5\"] td.cls').textContent === '3'",
+                           timeout=10000)
+    # the live events feed shows the change (newest on top)
+    page.wait_for_selector('#events li[data-type="priority_change"]', timeout=10000)
+    assert "A5" in page.locator('#events li[data-type="priority_change"]').first.inner_text()
+    # and the Emergency button makes it class 0 / emergency
+    page.click('tr[data-callsign="A4"] button.emergency')
+    wait_for(lambda: http.get("/api/aircraft/A4").json()["mode"] == "emergency", 10.0, what="A4 emergency")
+    assert http.get("/api/aircraft/A4").json()["priority"] == 0
+    assert page.locator("#error-banner").is_hidden()
+
+
+def test_console_shows_api_errors(live, page, artefacts):
+    reset_world(live)
+    page.goto(live["base"] + "/")
+    page.wait_for_selector('tr[data-callsign="A3"] select.priority', timeout=15000)
+    # an invalid value forced into the request: the 422 names the field
+    page.evaluate("""() => {
+        const select = document.querySelector('tr[data-callsign="A3"] select.priority');
+        const bad = document.createElement('option');
+        bad.value = '-7'; bad.textContent = '-7';
+        select.appendChild(bad);
+        select.value = '-7';
+        select.dispatchEvent(new Event('change'));
+    }""")
+    banner = page.locator("#error-banner")
+    banner.wait_for(state="visible", timeout=10000)
+    text = banner.inner_text()
+    assert "422" in text and "priority" in text, text
+    assert live["http"].get("/api/aircraft/A3").json()["priority"] == 1      # nothing changed
+    page.click("#error-close")
+    assert banner.is_hidden()
+    # an aircraft deleted through REST behind the operator's back, then patched from its row
+    page.evaluate("""async () => {
+        const button = document.querySelector('tr[data-callsign="A1"] button.emergency');
+        const response = await fetch('/api/aircraft/A1', {method: 'DELETE'});
+        if (!response.ok) throw new Error('delete failed ' + response.status);
+        button.click();
+    }""")
+    banner.wait_for(state="visible", timeout=10000)
+    text = banner.inner_text()
+    assert "404" in text and "A1" in text, text
+    page.wait_for_function("!document.querySelector('tr[data-callsign=\"A1\"]')", timeout=10000)
+    page.screenshot(path=str(artefacts / "console-error.png"))
+
+
+# ---------------------------------------------------------------------------- viewer
+def test_viewer_connects_and_draws(live, page, artefacts):
+    reset_world(live)
+    viewer = live["viewer"]
+    page.goto(live["viewer_url"])
+    page.wait_for_selector("svg.tabler-icon-cloud-check", timeout=30000)
+    wait_for(lambda: len(viewer.server.get_clients()) >= 1, 15.0, what="a viser client")
+    assert any("Connected" in line for line in page.console_lines), page.console_lines[-10:]
+    page.wait_for_selector("canvas", timeout=15000)
+    time.sleep(2.0)                       # software WebGL: let a few frames render
+    png = page.locator("canvas").first.screenshot()
+    (artefacts / "viewer.png").write_bytes(png)
+    pixels = image_of(png)
+    assert pixels.std() > 5.0, "the canvas is blank"
+    assert len(np.unique(pixels.reshape(-1, 3)[::7], axis=0)) > 50, "the canvas shows next to nothing"
+    # the class-2 crosser and the class-1 stream are on screen in their class colours
+    assert share_of_class(pixels, 2) > 0 and share_of_class(pixels, 1) > 0
+
+
+def test_viewer_colour_follows_a_rest_priority_change(live, page, artefacts):
+    reset_world(live)
+    service, viewer, http = live["service"], live["viewer"], live["http"]
+    page.goto(live["viewer_url"])
+    page.wait_for_selector("svg.tabler-icon-cloud-check", timeout=30000)
+    client = wait_for(lambda: list(viewer.server.get_clients().values())[-1:], 15.0, what="a viser client")[0]
+    snap = service.snapshot()
+    x, y = (float(v) for v in snap.position[snap.row("A5")])
+    # look straight down at A5 from close by: it fills the middle of the canvas
+    client.camera.position = (x, y - 0.05, 2.2)      # position first: it moves the camera rigidly
+    client.camera.look_at = (x, y, 0.0)
+    canvas = page.locator("canvas").first
+    box = canvas.bounding_box()
+    cx, cy = box["width"] / 2, box["height"] / 2
+
+    def centre() -> np.ndarray:
+        pixels = image_of(canvas.screenshot())
+        return pixels[int(cy) - 25:int(cy) + 25, int(cx) - 25:int(cx) + 25]
+
+    before = wait_for(lambda: (lambda c: c if share_of_class(c, 2) > 0.5 else None)(centre()), 20.0,
+                      interval=0.3, what="A5 drawn in the class-2 colour in the middle of the canvas")
+    (artefacts / "viewer-before.png").write_bytes(canvas.screenshot())
+    assert share_of_class(before, 0) < 0.05
+    response = http.patch("/api/aircraft/A5", json={"priority": 0})
+    assert response.status_code == 200, response.text
+    assert response.json()["aircraft"]["mode"] == "emergency"
+    after = wait_for(lambda: (lambda c: c if share_of_class(c, 0) > 0.5 else None)(centre()), 20.0,
+                     interval=0.3, what="A5 drawn red (class 0) after the PATCH")
+    (artefacts / "viewer-after.png").write_bytes(canvas.screenshot())
+    assert share_of_class(after, 2) < 0.05
+    mean_before, mean_after = (tuple(int(v) for v in c.reshape(-1, 3).mean(0)) for c in (before, after))
+    assert mean_after[0] > mean_after[1] + 80 and mean_after[0] > mean_after[2] + 80      # red
+    # a real click on the aircraft selects it in the viewer (batched mesh instance -> callsign)
+    box_page = canvas.bounding_box()
+    for _ in range(3):          # software WebGL is slow: a click during a busy frame may be dropped
+        page.mouse.click(box_page["x"] + cx, box_page["y"] + cy)
+        try:
+            wait_for(lambda: viewer.selected == "A5", 5.0, interval=0.2, what="A5 selected by a click")
+            break
+        except AssertionError:
+            continue
+    assert viewer.selected == "A5", f"clicks did not select A5 ({viewer._gui['message'].content!r}, {viewer.last_error})"
+    viewer.select(None)
+    print(f"\nA5 on screen: class 2 {share_of_class(before, 2):.0%} (mean RGB {mean_before}) -> "
+          f"class 0 {share_of_class(after, 0):.0%} (mean RGB {mean_after})")
+
+
+def test_console_embeds_the_viewer(live, page, artefacts):
+    """The console with the viewer beside it (the docs screenshot): sector_random_50 four minutes in,
+    the aircraft with the most close threats selected, with its Phi heat map."""
+    reset_world(live)
+    service, viewer, http = live["service"], live["viewer"], live["http"]
+    assert http.get("/api/viewer").json()["port"] == viewer.port
+    assert http.post("/api/simulation/load", json={"scenario": "sector_random_50", "paused": True}).status_code == 200
+    for _ in range(4):      # in a few steps, so the trails have several samples
+        assert http.post("/api/simulation/step", json={"count": 60}).status_code == 200
+        viewer.push()
+    snap = service.snapshot()
+    busiest = int(np.bincount(snap.threat_owner, minlength=snap.size).argmax()) if snap.threat_owner.size else 0
+    selected = str(snap.callsign[busiest])
+    viewer.select(selected)
+    viewer._toggle_field(True)
+    page.set_viewport_size({"width": 1920, "height": 1080})
+    page.goto(live["base"] + "/")
+    frame_element = page.wait_for_selector("#viewer-frame", timeout=15000)
+    assert frame_element.get_attribute("src") == live["viewer_url"]
+    frame = frame_element.content_frame()
+    frame.wait_for_selector("svg.tabler-icon-cloud-check", timeout=30000)
+    wait_for(lambda: len(viewer.server.get_clients()) >= 1, 15.0, what="the embedded viewer's client")
+    try:        # the client's own "software WebGL" notice would cover the picture
+        frame.locator(".mantine-Notification-root button, .mantine-Notification-closeButton").first.click(timeout=3000)
+    except Exception:
+        pass
+    page.wait_for_selector(f'tr[data-callsign="{selected}"]', timeout=15000)
+    page.wait_for_selector("#events li", timeout=15000)
+    time.sleep(3.0)                        # heat map (1 Hz) and a few frames of software WebGL
+    path = artefacts / "console-viewer.png"
+    page.screenshot(path=str(path))
+    assert path.stat().st_size > 20_000
+    if os.environ.get("NFATC_UPDATE_SCREENSHOT"):
+        from PIL import Image
+
+        target = REPO / "docs" / "screenshot.png"
+        target.parent.mkdir(exist_ok=True)
+        Image.open(path).convert("RGB").quantize(colors=192).save(target, optimize=True)
+        print(f"\nupdated {target.relative_to(REPO)} ({target.stat().st_size // 1024} kB)")
+    viewer._toggle_field(False)
