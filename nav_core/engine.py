@@ -29,7 +29,7 @@ from typing import Any, Callable
 import numpy as np
 
 from . import control
-from .field import _segment_sum, field_kernel_xy, field_rate
+from .field import field_kernel_xy, field_rate
 from .neighbours import DirectedCandidates, NeighbourCache, PairList, directed_candidates, rows_and_slots
 from .params import StepConfig
 from .state import (MODE_NAMES, Mode, Profile, Status, World, concat, controlled, in_world,
@@ -90,27 +90,65 @@ class NFInputs:
     demand: np.ndarray
 
 
+BLOCK_ROWS = 4096   # rows per block of the field evaluation: keeps a block's pair arrays in cache
+
+
 def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
               delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
-              sensed_velocity: np.ndarray, config: StepConfig) -> NFInputs:
+              sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
+              dist2: np.ndarray | None = None, counts: np.ndarray | None = None) -> NFInputs:
     """u_i and w_i of the controlled rows (spec "Control"), with the motion limits applied.
 
-    rows: world rows of the controlled agents; owner_row: per pair, the owner's index into rows;
-    delta = (dx, dy) = q_i - q_j and radius_sum = r_i + r_j per pair; J = J_i of the rows;
-    sensed_velocity: v_j of every world row (last inputs at current headings).
+    rows: world rows of the controlled agents; owner_row: per pair, the owner's index into rows
+    (pairs sorted by owner); delta = (dx, dy) = q_i - q_j and radius_sum = r_i + r_j per pair
+    (dist2 = |q_i - q_j|^2 and counts = pairs per row if known); J = J_i of the rows;
+    sensed_velocity = (vx, vy) of every world row (last inputs at current headings).
+
+    The rows are processed in blocks of BLOCK_ROWS with their contiguous run of pairs: the same
+    arithmetic, on arrays small enough to stay in cache (a loop over blocks, not over agents).
     """
+    dx, dy = delta
+    if dist2 is None:
+        dist2 = dx * dx + dy * dy
+    if counts is None:
+        counts = np.bincount(owner_row, minlength=rows.size)
+    bounds = np.searchsorted(owner_row, np.arange(0, rows.size + BLOCK_ROWS, BLOCK_ROWS).clip(max=rows.size))
+    parts = []
+    for b in range(len(bounds) - 1):
+        r0, r1 = b * BLOCK_ROWS, min((b + 1) * BLOCK_ROWS, rows.size)
+        if r0 >= r1:
+            break
+        p0, p1 = int(bounds[b]), int(bounds[b + 1])
+        block_counts = counts[r0:r1]
+        width = int(block_counts.max()) if p1 > p0 else 0
+        block_pairs = PairList(pairs.owner[p0:p1], pairs.other[p0:p1], pairs.slot[p0:p1], width)
+        parts.append(_nf_inputs_block(world, rows[r0:r1], owner_row[p0:p1] - r0, block_pairs,
+                                      (dx[p0:p1], dy[p0:p1]), radius_sum[p0:p1], J[r0:r1], sensed_velocity,
+                                      config, dist2[p0:p1], block_counts))
+    if len(parts) == 1:
+        return parts[0]
+    return NFInputs(**{name: np.concatenate([getattr(part, name) for part in parts], axis=0)
+                       for name in NFInputs.__dataclass_fields__})
+
+
+def _nf_inputs_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
+              delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
+              sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
+              dist2: np.ndarray | None = None, counts: np.ndarray | None = None) -> NFInputs:
+    """nf_inputs for one block of rows (all pair arrays already sliced to the block)."""
     params, limits = config.params, config.limits
     position, heading = world.position, world.heading
     q, target = position[rows], world.target[rows]
     qx, qy = np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1])
     dx, dy = delta
     field = field_kernel_xy(qx, qy, np.ascontiguousarray(target[:, 0]), np.ascontiguousarray(target[:, 1]),
-                            world.radius[rows], owner_row, pairs.slot, pairs.width, dx, dy, radius_sum, params)
+                            world.radius[rows], owner_row, pairs.slot, pairs.width, dx, dy, radius_sum, params,
+                            dist2=dist2, counts=counts)
     grad = field.grad
     P = J[:, 0] * grad[:, 0] + J[:, 1] * grad[:, 1]                      # P_i = J_i . grad_i
     # dPhi_i/dt = sum_j (dPhi_i/dq_j) . v_j over the close threat set
-    vjx, vjy = sensed_velocity[pairs.other, 0], sensed_velocity[pairs.other, 1]
-    phi_dot_others = _segment_sum(field.grad_other_x * vjx + field.grad_other_y * vjy, owner_row, rows.size)
+    vjx, vjy = sensed_velocity[0].take(pairs.other), sensed_velocity[1].take(pairs.other)
+    phi_dot_others = field.other_rate(vjx, vjy)
     desired = world.desired_speed[rows]
     distance = np.hypot(qx - target[:, 0], qy - target[:, 1])
     U = control.reference_speed(distance, desired, world.arrival_radius[rows])   # U_i
@@ -125,7 +163,7 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
     # An arrived agent holding at its target with no close threat is parked: the law's demand there
     # (|u| ~ eps u_d R_w^2 / (2 d) as P_i -> 0) is a discrete-time artefact that would make it
     # chatter around the fix.  A threat in range wakes it up again.
-    parked = (world.status[rows] == Status.HOLDING) & (np.bincount(owner_row, minlength=rows.size) == 0)
+    parked = (world.status[rows] == Status.HOLDING) & (counts == 0)
     u = np.where(parked, 0.0, u)
     with np.errstate(invalid="ignore"):
         demand = np.where(np.isfinite(u_law), np.abs(u_law), np.inf) / desired
@@ -315,19 +353,20 @@ class Simulation:
         dc = self._eligible_candidates(ci, cj, present, is_controlled)
         px, py = np.ascontiguousarray(position[:, 0]), np.ascontiguousarray(position[:, 1])
         dx_u, dy_u = px.take(ci) - px.take(cj), py.take(ci) - py.take(cj)
-        close = (dx_u * dx_u + dy_u * dy_u < params.sensing_radius ** 2) & present.take(ci) & present.take(cj)
+        dist2_u = dx_u * dx_u + dy_u * dy_u
+        close = (dist2_u < params.sensing_radius ** 2) & present.take(ci) & present.take(cj)
         keep = np.flatnonzero(close[dc.pair])
         owner, other, pair, sign = dc.owner.take(keep), dc.other.take(keep), dc.pair.take(keep), dc.sign.take(keep)
         rows = np.flatnonzero(is_controlled)
         row_of = np.full(world.size, -1, dtype=np.int64)
         row_of[rows] = np.arange(rows.size)
         owner_row = row_of.take(owner)
-        slot, width = rows_and_slots(owner_row, rows.size)
+        slot, width, counts = rows_and_slots(owner_row, rows.size)
         pairs = PairList(owner, other, slot, width)
         self.last_threat_pairs = pairs
         J_all = control.heading_vector(heading)
-        sensed_velocity = world.speed[:, None] * J_all        # v_j: last inputs, current headings
-        sensed_velocity[~present] = 0.0
+        moving_speed = np.where(present, world.speed, 0.0)
+        sensed_velocity = (moving_speed * J_all[:, 0], moving_speed * J_all[:, 1])   # v_j: last inputs, current headings
 
         u_new = world.speed.copy()
         w_new = world.turn_rate.copy()
@@ -335,7 +374,8 @@ class Simulation:
 
         if rows.size:
             law = nf_inputs(world, rows, owner_row, pairs, (dx_u.take(pair) * sign, dy_u.take(pair) * sign),
-                            world.radius[owner] + world.radius[other], J_all[rows], sensed_velocity, self.config)
+                            world.radius.take(owner) + world.radius.take(other), J_all[rows], sensed_velocity,
+                            self.config, dist2=dist2_u.take(pair), counts=counts)
             u_new[rows], w_new[rows] = law.u, law.w
             world.phi[rows] = law.phi
             world.speed_capped_steps[rows] += law.speed_bound
@@ -354,7 +394,9 @@ class Simulation:
         world.time += dt
         world.step_index += 1
 
-        self._detect_events(ci[close], cj[close], is_controlled, limited)
+        sensed = np.flatnonzero(close)
+        max_move = float(np.max(np.abs(np.where(moving, u_new, 0.0)), initial=0.0)) * dt
+        self._detect_events(ci.take(sensed), cj.take(sensed), dist2_u.take(sensed), max_move, is_controlled, limited)
         return StepReport(time=world.time, step_index=world.step_index, controlled=int(rows.size),
                           pairs=pairs.size, limited=int(limited.sum()), new_events=len(self.events) - n_events)
 
@@ -378,6 +420,21 @@ class Simulation:
             self._eligible_key = (ci, priority.copy(), is_controlled.copy(), present.copy())
         return self._eligible
 
+    def _fold_clearance(self, ci: np.ndarray, cj: np.ndarray, clearance: np.ndarray,
+                        is_controlled: np.ndarray) -> None:
+        """Fold pair clearances into the per-aircraft minima and the controlled-pairs minimum."""
+        if clearance.size == 0:
+            return
+        best = self.world.min_clearance
+        closer = np.flatnonzero((clearance < best.take(ci)) | (clearance < best.take(cj)))
+        if closer.size:
+            np.minimum.at(best, ci.take(closer), clearance.take(closer))
+            np.minimum.at(best, cj.take(closer), clearance.take(closer))
+            with_controlled = is_controlled.take(ci.take(closer)) | is_controlled.take(cj.take(closer))
+            if with_controlled.any():
+                self.min_clearance_controlled = min(self.min_clearance_controlled,
+                                                    float(clearance.take(closer)[with_controlled].min()))
+
     def _uncontrolled_inputs(self, present: np.ndarray, u: np.ndarray, w: np.ndarray) -> None:
         """Class 0 entities: obstacle still, moving obstacle straight, faulty keeps (u, w),
         emergency flies direct to its target at its own speed (turn-rate limited)."""
@@ -396,64 +453,69 @@ class Simulation:
             w[emergency] = np.where(holding, 0.0, np.clip(k_phi * error, -limits.turn_rate_max, limits.turn_rate_max))
             u[emergency] = np.where(holding, 0.0, world.desired_speed[emergency])
 
-    def _detect_events(self, ci: np.ndarray, cj: np.ndarray, is_controlled: np.ndarray, limited: np.ndarray) -> None:
+    def _detect_events(self, ci: np.ndarray, cj: np.ndarray, dist2_before: np.ndarray, max_move: float,
+                       is_controlled: np.ndarray, limited: np.ndarray) -> None:
+        """Events and metrics after a step.  ci, cj: the pairs within R_s before the step, with
+        their squared distances then; max_move: the largest distance anybody moved in the step."""
         world, params = self.world, self.config.params
         t = world.time
         present = in_world(world)
-        # --- separation: |q_i - q_j| < r_i + r_j over the pairs that were within R_s -----------
-        # (a step moves an aircraft far less than R_s - r_i - r_j, so no LoS pair is missed)
+        # --- clearance |q_i - q_j| - r_i - r_j ------------------------------------------------------
+        # Every state is measured: the one before this step over all sensed pairs (the state after
+        # it is measured at the next step), and the one after it exactly for the pairs that could
+        # have come within 2 max_move of touching, so no loss of separation is missed or delayed.
+        radius = world.radius
+        radius_sum = radius.take(ci) + radius.take(cj)
+        clearance = np.sqrt(dist2_before) - radius_sum
+        near = np.flatnonzero(clearance < 2.0 * max_move + 1e-9)
+        ni, nj = ci.take(near), cj.take(near)
         px, py = world.position[:, 0], world.position[:, 1]
-        dx, dy = px[ci] - px[cj], py[ci] - py[cj]
+        dx, dy = px.take(ni) - px.take(nj), py.take(ni) - py.take(nj)
         distance = np.sqrt(dx * dx + dy * dy)
-        radius_sum = world.radius[ci] + world.radius[cj]
-        clearance = distance - radius_sum
-        closer = (clearance < world.min_clearance[ci]) | (clearance < world.min_clearance[cj])
-        if closer.any():
-            np.minimum.at(world.min_clearance, ci[closer], clearance[closer])
-            np.minimum.at(world.min_clearance, cj[closer], clearance[closer])
-        with_controlled = is_controlled[ci] | is_controlled[cj]
-        if with_controlled.any():
-            self.min_clearance_controlled = min(self.min_clearance_controlled,
-                                                float(np.min(clearance[with_controlled], initial=np.inf)))
-        in_los = np.flatnonzero(clearance < 0.0)
-        keys = np.sort(ci[in_los].astype(np.int64) * PAIR_KEY + cj[in_los])
-        onsets = in_los[~np.isin(ci[in_los].astype(np.int64) * PAIR_KEY + cj[in_los], self.los_keys)]
-        self.los_keys = keys
+        near_sum = radius_sum.take(near)
+        clearance_after = distance - near_sum
+        self._fold_clearance(ci, cj, clearance, is_controlled)
+        self._fold_clearance(ni, nj, clearance_after, is_controlled)
+        with_controlled = is_controlled.take(ni) | is_controlled.take(nj)
+        in_los = np.flatnonzero(clearance_after < 0.0)
+        keys = ni.take(in_los).astype(np.int64) * PAIR_KEY + nj.take(in_los)
+        onsets = in_los[~np.isin(keys, self.los_keys)]
+        self.los_keys = np.sort(keys)
         for p in onsets:
             is_ctrl = bool(with_controlled[p])
             if is_ctrl:
                 self.los_events_controlled += 1
             else:
                 self.los_events_uncontrolled += 1
-            self.log("loss_of_separation", pair=[str(world.callsign[ci[p]]), str(world.callsign[cj[p]])],
-                     distance=float(distance[p]), separation=float(radius_sum[p]), controlled=is_ctrl)
+            self.log("loss_of_separation", pair=[str(world.callsign[ni[p]]), str(world.callsign[nj[p]])],
+                     distance=float(distance[p]), separation=float(near_sum[p]), controlled=is_ctrl)
 
-        # --- deviation from the straight start-target segment ------------------------------
-        idx = np.flatnonzero(present)
-        start, end, q = world.start_position[idx], world.target[idx], world.position[idx]
-        seg = end - start
-        seg_len2 = np.einsum("ij,ij->i", seg, seg)
-        s = np.clip(np.divide(np.einsum("ij,ij->i", q - start, seg), seg_len2, out=np.zeros(idx.size),
-                              where=seg_len2 > 0), 0.0, 1.0)
-        off = q - (start + s[:, None] * seg)
-        world.max_deviation[idx] = np.maximum(world.max_deviation[idx], np.hypot(off[:, 0], off[:, 1]))
+        # --- deviation from the straight start-target segment (component arrays, all rows; rows
+        # not in the world do not move, so their maximum cannot change) ---------------------------
+        sx, sy = world.start_position[:, 0], world.start_position[:, 1]
+        ex, ey = world.target[:, 0] - sx, world.target[:, 1] - sy
+        ox, oy = px - sx, py - sy
+        seg_len2 = ex * ex + ey * ey
+        along = np.clip(np.divide(ox * ex + oy * ey, seg_len2, out=np.zeros_like(seg_len2), where=seg_len2 > 0),
+                        0.0, 1.0)
+        np.maximum(world.max_deviation, np.hypot(ox - along * ex, oy - along * ey), out=world.max_deviation)
 
         # --- boundary: |q_i| + r_i > R_w ------------------------------------------------------
-        outside = present & (np.hypot(world.position[:, 0], world.position[:, 1]) + world.radius > params.workspace_radius)
+        rho = np.hypot(px, py)
+        outside = present & (rho + radius > params.workspace_radius)
         for index in np.flatnonzero(outside & ~self.boundary_flags & is_controlled):
             self.boundary_violations += 1
             self.log("boundary_violation", callsign=str(world.callsign[index]))
         self.boundary_flags = outside
         gone = np.flatnonzero(present & ~is_controlled & (world.mode != Mode.EMERGENCY)
-                              & (np.hypot(world.position[:, 0], world.position[:, 1]) - world.radius
-                                 > params.workspace_radius))
+                              & (rho - radius > params.workspace_radius))
         for index in gone:
             world.status[index] = Status.REMOVED
             self.log("left_sector", callsign=str(world.callsign[index]), mode=MODE_NAMES[Mode(int(world.mode[index]))])
 
         # --- arrivals (NF-controlled and emergencies) ---------------------------------------
         flying = (world.status == Status.ACTIVE) & ((world.mode == Mode.NORMAL) | (world.mode == Mode.EMERGENCY))
-        distance_to_go = np.hypot(*(world.position - world.target).T)
+        distance_to_go = np.hypot(px - world.target[:, 0], py - world.target[:, 1])
         arrived = np.flatnonzero(flying & (distance_to_go <= world.arrival_radius))
         bound = self.bound
         for index in arrived:

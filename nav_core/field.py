@@ -63,17 +63,24 @@ class FieldResult:
 
     phi: np.ndarray               # (M,)   Phi_i
     grad: np.ndarray              # (M,2)  dPhi_i/dq_i
-    grad_other_x: np.ndarray      # (P,)   dPhi_i/dq_j (x) for pair p = (owner i, threat j)
-    grad_other_y: np.ndarray      # (P,)
     obstacle_product: np.ndarray  # (M,)   G_i
     boundary: np.ndarray          # (M,)   beta_i
     pairs: PairList | None = None
-    primal: "_Primal | None" = None   # intermediates for field_rate
+    primal: "_Primal | None" = None   # intermediates for field_rate and the pair gradients
+
+    def other_rate(self, vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
+        """sum_j (dPhi_i/dq_j) . v_j per row, for per-pair threat velocities (vx, vy).
+
+        dPhi_i/dq_j = -dPhi/dG_i * loo_ij * dg_ij/dq_i, and dPhi/dG_i is per row: it leaves the sum."""
+        p = self.primal
+        return -p.a_G * _segment_sum(p.weight * (p.dx * vx + p.dy * vy), p.owner, p.px.shape[0])
 
     @property
     def grad_other(self) -> np.ndarray:
-        """(P,2) dPhi_i/dq_j."""
-        return np.column_stack([self.grad_other_x, self.grad_other_y])
+        """(P,2) dPhi_i/dq_j for pair p = (owner i, threat j)."""
+        p = self.primal
+        factor = -p.a_G[p.owner] * p.weight
+        return np.column_stack([factor * p.dx, factor * p.dy])
 
 
 @dataclass
@@ -92,6 +99,7 @@ class _Primal:
     dL: np.ndarray                # L'(x)
     coef: np.ndarray              # dg_ij/dq_i = coef * (q_i - q_j)
     loo: np.ndarray
+    weight: np.ndarray            # loo * coef: grad G_i = sum weight * (q_i - q_j)
     G: np.ndarray
     dGx: np.ndarray
     dGy: np.ndarray
@@ -136,15 +144,18 @@ class RowProducts:
     numbers, (a, a')(b, b') = (ab, a'b + ab').
     """
 
-    def __init__(self, owner: np.ndarray, slot: np.ndarray, rows: int, width: int):
+    def __init__(self, owner: np.ndarray, slot: np.ndarray, rows: int, width: int,
+                 counts: np.ndarray | None = None):
         self.rows, self.width = rows, width
-        counts = np.bincount(owner, minlength=rows) if owner.size else np.zeros(rows, dtype=np.int64)
+        if counts is None:
+            counts = np.bincount(owner, minlength=rows) if owner.size else np.zeros(rows, dtype=np.int64)
         order = np.argsort(-counts.astype(np.int16 if width < 32000 else np.int64), kind="stable")
         rank = np.empty(rows, dtype=np.int64)
         rank[order] = np.arange(rows)
         self.rank_of_row = rank
         ranked = counts[order]
-        runs = np.array([np.count_nonzero(ranked > k) for k in range(width)], dtype=np.int64)
+        # n_k = #(counts > k) = rows - #(counts <= k)
+        runs = (rows - np.cumsum(np.bincount(ranked, minlength=width + 1)))[:width]
         self.runs = runs.tolist()
         self.offsets = (np.cumsum(runs) - runs).tolist()
         # slot-major position of every pair
@@ -207,22 +218,25 @@ def leave_one_out_products(g: np.ndarray, owner: np.ndarray, slot: np.ndarray, r
 
 def field_kernel_xy(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarray, radius: np.ndarray,
                     owner: np.ndarray, slot: np.ndarray, width: int, dx: np.ndarray, dy: np.ndarray,
-                    radius_sum: np.ndarray, params: NFParams) -> FieldResult:
+                    radius_sum: np.ndarray, params: NFParams, dist2: np.ndarray | None = None,
+                    counts: np.ndarray | None = None) -> FieldResult:
     """Phi_i, dPhi_i/dq_i and dPhi_i/dq_j on component arrays (the engine's fast path).
 
     px, py: q_i of the M rows; tx, ty: q_di; radius: r_i; per pair: owner row, slot (< width),
-    dx, dy = q_i - q_j, radius_sum = r_i + r_j.  Pairs must already be close (|q_i - q_j| < R_s).
+    dx, dy = q_i - q_j, radius_sum = r_i + r_j, optionally dist2 = |q_i - q_j|^2 and the pairs per
+    row (counts) when the caller has them.  Pairs must already be close (|q_i - q_j| < R_s).
     """
     rows = px.shape[0]
     R_w, R_s, k = params.workspace_radius, params.sensing_radius, params.k
-    row_products = RowProducts(owner, slot, rows, width)
+    row_products = RowProducts(owner, slot, rows, width, counts)
 
     # --- obstacle functions over the close threat set ---------------------------------------
     # beta_ij = |q_i - q_j|^2 - r_ij^2 ;  g_ij = L(x), x = beta_ij / (R_s^2 - r_ij^2)
     rij = radius_sum + params.separation_buffer if params.separation_buffer else radius_sum
     rij2 = rij * rij
     inv_scale = 1.0 / (R_s * R_s - rij2)
-    x = (dx * dx + dy * dy - rij2) * inv_scale
+    x = ((dx * dx + dy * dy) if dist2 is None else dist2) - rij2
+    x *= inv_scale
     x[x < CONTACT_TOLERANCE] = 0.0                    # contact/overlap (to rounding): g_ij = 0
     g = shaping(x)
     dL = shaping_derivative(x)
@@ -267,15 +281,14 @@ def field_kernel_xy(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarr
     dgamma = 2.0 / R_w**2
     grad_x = a_N * dgamma * ox + a_G * dGx + a_beta * dbeta_coef * px
     grad_y = a_N * dgamma * oy + a_G * dGy + a_beta * dbeta_coef * py
-    # dPhi_i/dq_j = dPhi/dG * prod_{l != j} g_il * dg_ij/dq_j,  dg_ij/dq_j = -dg_ij/dq_i
-    other_weight = -a_G[owner] * weight
     primal = _Primal(owner=owner, row_products=row_products, px=px, py=py, dx=dx, dy=dy,
-                     inv_scale=inv_scale, x=x, g=g, dL=dL, coef=coef, loo=loo, G=G, dGx=dGx, dGy=dGy,
-                     in_band=in_band, y=y, band_scale=band_scale, beta=beta, dbeta_coef=dbeta_coef, ox=ox,
+                     inv_scale=inv_scale, x=x, g=g, dL=dL, coef=coef, loo=loo, weight=weight, G=G, dGx=dGx,
+                     dGy=dGy, in_band=in_band, y=y, band_scale=band_scale, beta=beta, dbeta_coef=dbeta_coef, ox=ox,
                      oy=oy, gamma=gamma, f=f, df=df, N=N, A=A, D=D_safe, D_pow_m1=D_pow_m1, a_N=a_N, a_A=a_A,
                      a_G=a_G, a_beta=a_beta, valid=valid)
-    return FieldResult(phi=phi, grad=np.column_stack([grad_x, grad_y]), grad_other_x=other_weight * dx,
-                       grad_other_y=other_weight * dy, obstacle_product=G, boundary=beta, primal=primal)
+    # dPhi_i/dq_j = dPhi/dG * prod_{l != j} g_il * dg_ij/dq_j (FieldResult.grad_other, .other_rate)
+    return FieldResult(phi=phi, grad=np.column_stack([grad_x, grad_y]), obstacle_product=G, boundary=beta,
+                       primal=primal)
 
 
 def field_rate(result: FieldResult, params: NFParams, vx: np.ndarray, vy: np.ndarray, dvx: np.ndarray,
@@ -289,14 +302,15 @@ def field_rate(result: FieldResult, params: NFParams, vx: np.ndarray, vy: np.nda
     owner = p.owner
 
     # pairs: x' = 2 (q_i - q_j).(q_i - q_j)' / (R_s^2 - r_ij^2), g' = L'(x) x'
-    x_rate = np.where(p.x > 0.0, 2.0 * (p.dx * dvx + p.dy * dvy) * p.inv_scale, 0.0)
+    x_rate = (p.dx * dvx + p.dy * dvy) * (2.0 * p.inv_scale)
+    x_rate[p.x <= 0.0] = 0.0                                 # clamped at contact
     g_rate = p.dL * x_rate
     # (dg_ij/dq_i)' = 2/(R_s^2 - r_ij^2) (L''(x) x' (q_i - q_j) + L'(x) (q_i - q_j)')
     coef_rate = (2.0 * shaping_second_derivative(p.x) * x_rate) * p.inv_scale
     loo_rate = p.row_products.rates(g_rate)                 # d/dt prod_{l != p} g_l
     G_rate = _segment_sum(p.loo * g_rate, owner, rows)
     w_rate = loo_rate * p.coef + p.loo * coef_rate
-    w = p.loo * p.coef
+    w = p.weight
     dGx_rate = _segment_sum(w_rate * p.dx + w * dvx, owner, rows)
     dGy_rate = _segment_sum(w_rate * p.dy + w * dvy, owner, rows)
 

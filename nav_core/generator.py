@@ -18,14 +18,14 @@ from scipy.spatial import cKDTree
 from .scenario import Scenario, parse_scenario
 
 
-def _place(rng: np.random.Generator, n: int, sample, min_distance: float, tries: int = 200) -> np.ndarray:
+def _place(rng: np.random.Generator, n: int, sample, min_distance: float, tries: int = 2000) -> np.ndarray:
     """n points from ``sample(k) -> (k,2)`` with pairwise distance >= min_distance (batched rejection)."""
     points = np.zeros((0, 2))
     for _ in range(tries):
         need = n - len(points)
         if need <= 0:
             break
-        batch = sample(max(2 * need, 16))
+        batch = sample(max(min(2 * need, max(64, n // 50)), 16))   # small batches: nearly sequential
         # drop candidates too close to each other (keep the first of each close pair) or to placed points
         keep = np.ones(len(batch), dtype=bool)
         close = cKDTree(batch).query_pairs(min_distance, output_type="ndarray")
@@ -43,16 +43,18 @@ def random_sector(n: int = 50, seed: int = 1, sector_radius: float = 60.0, sensi
                   radius: float = 2.5, speed_kt: float = 450.0, speed_spread_kt: float = 30.0,
                   priorities: tuple[int, ...] = (1,), on_arrival: str = "exit", name: str | None = None,
                   duration: float = 3600.0) -> Scenario:
-    """Entry fixes on a ring at 0.85 R_w, exit fixes on the same ring 90..270 deg further round."""
+    """Entry fixes in the band 0.35..0.9 R_w, exit fixes on the ring at 0.85 R_w, 90..270 deg further round."""
     rng = np.random.default_rng(seed)
     ring = 0.85 * sector_radius
 
     def on_ring(k: int) -> np.ndarray:
         angle = rng.uniform(0, 2 * math.pi, k)
-        r = ring - rng.uniform(0, 0.25 * sector_radius, k)   # a band, so dense sectors still fit
+        r = rng.uniform(0.35, 0.9, k) * sector_radius   # a wide band, so dense sectors still fit
         return np.column_stack([r * np.cos(angle), r * np.sin(angle)])
 
-    start = _place(rng, n, on_ring, 2 * radius + 1.0)
+    # entry fixes 1.5 separation minima apart: much closer, two aircraft meeting head-on at entry
+    # cannot turn away in time (and no controller could help)
+    start = _place(rng, n, on_ring, 3 * radius)
     start_angle = np.arctan2(start[:, 1], start[:, 0])
     exit_angle = start_angle + math.pi + rng.uniform(-math.pi / 2, math.pi / 2, n)
     target = np.column_stack([ring * np.cos(exit_angle), ring * np.sin(exit_angle)])

@@ -108,13 +108,14 @@ def directed_candidates(i: np.ndarray, j: np.ndarray) -> DirectedCandidates:
                               sign=np.concatenate([np.ones(i.size), -np.ones(i.size)])[order])
 
 
-def rows_and_slots(owner_row: np.ndarray, rows: int) -> tuple[np.ndarray, int]:
-    """Slot of each pair within its owner's row (pairs sorted by owner), and the widest row."""
+def rows_and_slots(owner_row: np.ndarray, rows: int) -> tuple[np.ndarray, int, np.ndarray]:
+    """Slot of each pair within its owner's row (pairs sorted by owner), the widest row, and the
+    number of pairs per row."""
+    counts = np.bincount(owner_row, minlength=rows) if owner_row.size else np.zeros(rows, dtype=np.int64)
     if owner_row.size == 0:
-        return np.zeros(0, dtype=np.int64), 0
-    counts = np.bincount(owner_row, minlength=rows)
+        return np.zeros(0, dtype=np.int64), 0, counts
     starts = np.cumsum(counts) - counts
-    return np.arange(owner_row.size, dtype=np.int64) - starts[owner_row], int(counts.max())
+    return np.arange(owner_row.size, dtype=np.int64) - starts.take(owner_row), int(counts.max()), counts
 
 
 def threat_pairs(position: np.ndarray, priority: np.ndarray, owner_mask: np.ndarray,

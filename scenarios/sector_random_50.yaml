@@ -12,6 +12,7 @@ controller:
   coop_max: 0.05
   eps_omega: 0.1
   k_phi: 2.0
+  separation_buffer: 0.0
 limits:
   speed_min: 180.0
   speed_max: 562.0
@@ -19,653 +20,653 @@ limits:
   speed_cap_factor: 2.0
 aircraft:
 - callsign: RND0001
-  x: -41.078
-  y: -3.057
-  heading: 108.03
-  speed: 436.7
+  x: -48.44
+  y: -3.605
+  heading: 121.07
+  speed: 429.8
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 41.333
-    y: -29.876
+    x: 21.968
+    y: -46.026
   arrival_radius: 5.0
   on_arrival: exit
 - callsign: RND0002
-  x: 42.392
-  y: -13.638
-  heading: 283.0
-  speed: 474.8
+  x: 28.846
+  y: -9.28
+  heading: 303.66
+  speed: 421.4
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -50.403
-    y: 7.781
+    x: -37.308
+    y: 34.773
   arrival_radius: 5.0
   on_arrival: exit
 - callsign: RND0003
-  x: 23.443
-  y: 29.895
-  heading: 212.18
-  speed: 450.9
+  x: 17.341
+  y: 22.114
+  heading: 266.8
+  speed: 423.9
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -23.761
-    y: -45.127
+    x: -47.53
+    y: 18.49
   arrival_radius: 5.0
   on_arrival: exit
 - callsign: RND0004
-  x: -14.715
-  y: 35.951
-  heading: 157.84
-  speed: 438.2
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: 19.168
-    y: -47.261
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0005
-  x: -40.652
-  y: 21.255
-  heading: 124.76
-  speed: 430.5
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: 38.374
-    y: -33.593
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0006
-  x: 20.097
-  y: -37.839
-  heading: 324.62
-  speed: 449.1
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: -33.86
-    y: 38.138
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0007
-  x: -34.321
-  y: -11.055
-  heading: 21.36
-  speed: 442.6
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: -10.475
-    y: 49.913
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0008
-  x: 46.644
-  y: 8.158
-  heading: 263.99
-  speed: 457.4
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: -50.956
-    y: -2.114
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0009
-  x: 1.041
-  y: -47.136
-  heading: 327.04
-  speed: 449.9
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: -45.034
-    y: 23.936
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0010
-  x: -48.476
-  y: -11.845
-  heading: 116.76
-  speed: 422.2
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: 20.571
-    y: -46.667
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0011
-  x: -22.637
-  y: 41.341
-  heading: 162.0
-  speed: 470.0
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: 7.194
-    y: -50.49
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0012
-  x: 9.458
-  y: -38.406
-  heading: 340.03
-  speed: 423.1
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: -21.33
-    y: 46.325
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0013
-  x: -46.99
-  y: 14.134
-  heading: 95.7
-  speed: 469.7
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: 50.812
-    y: 4.371
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0014
-  x: 30.199
-  y: 33.841
-  heading: 245.63
-  speed: 468.8
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: -50.918
-    y: -2.899
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0015
-  x: 11.828
-  y: 39.283
-  heading: 206.81
-  speed: 475.4
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: -29.168
-    y: -41.836
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0016
-  x: -3.413
-  y: 44.029
-  heading: 131.86
-  speed: 459.9
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: 50.798
-    y: -4.539
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0017
-  x: -7.293
-  y: 37.706
-  heading: 153.73
-  speed: 429.6
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: 31.216
-    y: -40.33
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0018
-  x: -39.929
-  y: 3.726
-  heading: 86.76
-  speed: 446.5
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: 50.231
-    y: 8.823
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0019
-  x: 45.192
-  y: -5.497
-  heading: 318.7
-  speed: 446.4
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: -4.285
-    y: 50.82
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0020
-  x: -7.175
-  y: -44.915
-  heading: 52.16
-  speed: 457.9
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: 50.999
-    y: 0.281
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0021
-  x: 24.884
-  y: 39.569
-  heading: 239.35
-  speed: 442.9
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: -50.731
-    y: -5.23
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0022
-  x: -25.999
-  y: -25.511
-  heading: 84.22
-  speed: 460.5
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: 47.696
-    y: -18.057
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0023
-  x: 34.382
-  y: -19.669
-  heading: 249.42
-  speed: 432.2
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: -27.551
-    y: -42.918
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0024
-  x: 40.751
-  y: 10.352
-  heading: 305.95
-  speed: 441.2
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: -12.983
-    y: 49.32
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0025
-  x: -39.336
-  y: 10.275
-  heading: 118.1
-  speed: 452.6
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: 39.753
-    y: -31.948
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0026
-  x: 40.2
-  y: 16.607
-  heading: 291.07
-  speed: 445.7
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: -27.748
-    y: 42.791
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0027
-  x: -31.45
-  y: -38.669
-  heading: 26.37
-  speed: 427.4
-  radius: 2.5
-  priority: 1
-  mode: normal
-  target:
-    x: 12.269
-    y: 49.502
-  arrival_radius: 5.0
-  on_arrival: exit
-- callsign: RND0028
-  x: 26.251
-  y: -34.903
-  heading: 7.69
+  x: 39.926
+  y: -13.348
+  heading: 278.67
   speed: 477.9
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 35.858
-    y: 36.266
+    x: -50.997
+    y: 0.509
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0029
-  x: -39.885
-  y: -26.358
-  heading: 96.87
-  speed: 461.5
+- callsign: RND0005
+  x: -18.018
+  y: 44.022
+  heading: 180.1
+  speed: 458.7
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 36.545
-    y: -35.573
+    x: -18.173
+    y: -47.652
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0030
-  x: 20.659
-  y: -44.172
-  heading: 13.74
-  speed: 470.0
+- callsign: RND0006
+  x: -46.792
+  y: 24.465
+  heading: 138.43
+  speed: 476.8
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 39.378
-    y: 32.409
+    x: 17.425
+    y: -47.931
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0031
-  x: -14.866
-  y: -33.363
-  heading: 48.1
-  speed: 441.4
+- callsign: RND0007
+  x: 12.18
+  y: -22.934
+  heading: 357.49
+  speed: 441.0
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 46.258
-    y: 21.477
+    x: 8.968
+    y: 50.205
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0032
-  x: 16.703
-  y: 43.473
-  heading: 193.83
-  speed: 476.7
+- callsign: RND0008
+  x: -31.067
+  y: 19.936
+  heading: 165.58
+  speed: 465.3
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -6.457
-    y: -50.59
+    x: -13.285
+    y: -49.239
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0033
-  x: 34.859
-  y: 19.609
-  heading: 209.55
-  speed: 468.7
+- callsign: RND0009
+  x: -48.092
+  y: -15.491
+  heading: 50.35
+  speed: 423.9
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -5.03
-    y: -50.751
+    x: 24.551
+    y: 44.702
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0034
-  x: 36.343
-  y: 1.621
-  heading: 292.07
-  speed: 478.8
+- callsign: RND0010
+  x: 34.427
+  y: 6.022
+  heading: 243.94
+  speed: 430.0
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -39.436
-    y: 32.339
+    x: -40.708
+    y: -30.723
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0035
-  x: -25.361
-  y: -33.002
-  heading: 59.11
-  speed: 431.8
+- callsign: RND0011
+  x: 0.893
+  y: -40.444
+  heading: 348.03
+  speed: 436.6
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 49.605
-    y: 11.845
+    x: -17.807
+    y: 47.79
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0036
-  x: 35.238
-  y: -8.186
-  heading: 248.45
-  speed: 448.6
+- callsign: RND0012
+  x: -21.185
+  y: -5.177
+  heading: 138.01
+  speed: 453.0
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -35.855
-    y: -36.268
+    x: 17.326
+    y: -47.967
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0037
-  x: 32.649
-  y: -25.419
-  heading: 283.34
-  speed: 443.2
+- callsign: RND0013
+  x: 12.274
+  y: -49.841
+  heading: 352.49
+  speed: 453.4
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -50.685
-    y: -5.657
+    x: -1.013
+    y: 50.99
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0038
-  x: -23.476
-  y: -44.993
-  heading: 61.23
-  speed: 456.8
+- callsign: RND0014
+  x: -48.094
+  y: 14.466
+  heading: 89.94
+  speed: 449.9
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 50.826
-    y: -4.204
+    x: 48.875
+    y: 14.567
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0039
-  x: 16.908
-  y: -32.264
-  heading: 299.8
+- callsign: RND0015
+  x: 28.491
+  y: 31.928
+  heading: 255.68
+  speed: 445.5
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -49.569
+    y: 11.994
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0016
+  x: -23.875
+  y: 16.643
+  heading: 138.01
+  speed: 454.5
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: 28.915
+    y: -42.011
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0017
+  x: 13.366
+  y: 44.393
+  heading: 242.53
+  speed: 478.0
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -49.655
+    y: 11.634
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0018
+  x: -2.163
+  y: 27.902
+  heading: 225.86
+  speed: 447.5
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -48.173
+    y: -16.745
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0019
+  x: 0.111
+  y: -48.432
+  heading: 26.09
+  speed: 470.2
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: 39.582
+    y: 32.16
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0020
+  x: -48.032
+  y: 4.482
+  heading: 103.23
+  speed: 423.4
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: 47.709
+    y: -18.022
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0021
+  x: -4.961
+  y: -31.059
+  heading: 13.17
+  speed: 443.1
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: 13.794
+    y: 49.099
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0022
+  x: -29.511
+  y: -2.99
+  heading: 39.26
+  speed: 453.6
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: 13.201
+    y: 49.262
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0023
+  x: 26.052
+  y: 23.221
+  heading: 247.97
+  speed: 457.2
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -50.412
+    y: -7.723
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0024
+  x: -17.484
+  y: -17.156
+  heading: 106.78
   speed: 435.0
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -50.598
-    y: 6.392
+    x: 38.09
+    y: -33.914
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0040
-  x: -27.082
-  y: 27.032
-  heading: 100.46
-  speed: 426.0
+- callsign: RND0025
+  x: -25.446
+  y: -21.872
+  heading: 13.34
+  speed: 444.0
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 49.336
-    y: 12.923
+    x: -8.331
+    y: 50.315
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0041
-  x: 18.026
-  y: 37.431
-  heading: 237.95
-  speed: 448.6
+- callsign: RND0026
+  x: 39.003
+  y: -22.313
+  heading: 342.18
+  speed: 476.8
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -50.693
-    y: -5.592
+    x: 16.301
+    y: 48.325
   arrival_radius: 5.0
   on_arrival: exit
-- callsign: RND0042
-  x: 12.581
-  y: -46.966
-  heading: 333.3
+- callsign: RND0027
+  x: 41.267
+  y: 10.483
+  heading: 296.21
+  speed: 458.9
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -26.261
+    y: 43.719
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0028
+  x: -30.122
+  y: -37.036
+  heading: 355.75
+  speed: 455.1
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -35.588
+    y: 36.531
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0029
+  x: 19.403
+  y: -25.797
+  heading: 294.85
+  speed: 423.9
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -50.57
+    y: 6.61
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0030
+  x: 28.833
+  y: -45.508
+  heading: 341.83
+  speed: 423.1
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -2.821
+    y: 50.922
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0031
+  x: 0.446
+  y: -23.411
+  heading: 45.6
+  speed: 432.7
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: 46.266
+    y: 21.459
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0032
+  x: 19.566
+  y: -41.834
+  heading: 345.64
+  speed: 428.3
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -4.159
+    y: 50.83
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0033
+  x: -17.921
+  y: -40.219
+  heading: 39.57
+  speed: 479.0
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: 40.71
+    y: 30.72
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0034
+  x: 11.273
+  y: -33.019
+  heading: 300.32
+  speed: 420.2
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -50.891
+    y: 3.335
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0035
+  x: 24.779
+  y: -31.851
+  heading: 330.29
+  speed: 442.0
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -20.138
+    y: 46.856
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0036
+  x: 31.35
+  y: -37.28
+  heading: 358.57
+  speed: 423.5
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: 29.376
+    y: 41.69
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0037
+  x: -32.532
+  y: 5.802
+  heading: 52.09
   speed: 458.4
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -31.291
-    y: 40.272
+    x: 20.163
+    y: 46.845
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0038
+  x: -5.388
+  y: 35.389
+  heading: 158.38
+  speed: 422.8
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: 26.018
+    y: -43.864
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0039
+  x: -9.688
+  y: 23.163
+  heading: 204.96
+  speed: 424.1
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -36.868
+    y: -35.238
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0040
+  x: -40.06
+  y: -20.953
+  heading: 99.6
+  speed: 424.8
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: 37.89
+    y: -34.137
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0041
+  x: 46.212
+  y: -26.285
+  heading: 302.63
+  speed: 436.3
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -41.384
+    y: 29.806
+  arrival_radius: 5.0
+  on_arrival: exit
+- callsign: RND0042
+  x: 33.816
+  y: 17.791
+  heading: 285.06
+  speed: 454.6
+  radius: 2.5
+  priority: 1
+  mode: normal
+  target:
+    x: -35.636
+    y: 36.484
   arrival_radius: 5.0
   on_arrival: exit
 - callsign: RND0043
-  x: 44.796
-  y: 22.9
-  heading: 270.42
-  speed: 443.0
+  x: 7.881
+  y: 33.129
+  heading: 179.13
+  speed: 468.3
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -45.233
-    y: 23.557
+    x: 9.149
+    y: -50.173
   arrival_radius: 5.0
   on_arrival: exit
 - callsign: RND0044
-  x: -21.075
-  y: -39.259
-  heading: 52.96
-  speed: 479.2
+  x: 34.983
+  y: 38.542
+  heading: 211.86
+  speed: 436.0
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 49.121
-    y: 13.715
+    x: -18.509
+    y: -47.523
   arrival_radius: 5.0
   on_arrival: exit
 - callsign: RND0045
-  x: 37.371
-  y: 34.266
-  heading: 228.02
-  speed: 444.4
+  x: 21.527
+  y: -3.883
+  heading: 342.2
+  speed: 437.0
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -38.233
-    y: -33.753
+    x: 3.957
+    y: 50.846
   arrival_radius: 5.0
   on_arrival: exit
 - callsign: RND0046
-  x: -31.789
-  y: 38.297
-  heading: 138.28
-  speed: 438.0
+  x: 6.38
+  y: 24.391
+  heading: 156.93
+  speed: 469.5
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 35.232
-    y: -36.875
+    x: 33.242
+    y: -38.678
   arrival_radius: 5.0
   on_arrival: exit
 - callsign: RND0047
-  x: 39.733
-  y: 26.49
-  heading: 238.26
-  speed: 468.8
+  x: 23.442
+  y: -15.931
+  heading: 270.52
+  speed: 464.8
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: -44.204
-    y: -25.436
+    x: -48.66
+    y: -15.271
   arrival_radius: 5.0
   on_arrival: exit
 - callsign: RND0048
-  x: -11.031
-  y: 44.915
-  heading: 162.32
-  speed: 448.0
+  x: 47.124
+  y: -0.288
+  heading: 231.24
+  speed: 427.6
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 18.446
-    y: -47.547
+    x: -13.711
+    y: -49.122
   arrival_radius: 5.0
   on_arrival: exit
 - callsign: RND0049
-  x: -2.195
-  y: -38.544
-  heading: 32.9
-  speed: 436.4
+  x: -35.57
+  y: -27.837
+  heading: 35.67
+  speed: 468.4
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 41.721
-    y: 29.332
+    x: 18.525
+    y: 47.517
   arrival_radius: 5.0
   on_arrival: exit
 - callsign: RND0050
-  x: -20.393
-  y: 33.113
-  heading: 119.69
-  speed: 437.2
+  x: -0.356
+  y: 44.672
+  heading: 161.0
+  speed: 469.9
   radius: 2.5
   priority: 1
   mode: normal
   target:
-    x: 50.475
-    y: -7.299
+    x: 29.377
+    y: -41.689
   arrival_radius: 5.0
   on_arrival: exit
 events: []

@@ -89,7 +89,7 @@ def _law_state(seed: int, profile: str):
     sensed = world.speed[:, None] * J_all
     delta = world.position[pairs.owner] - world.position[pairs.other]
     law = nf_inputs(world, rows, row_of[pairs.owner], pairs, (delta[:, 0].copy(), delta[:, 1].copy()),
-                    world.radius[pairs.owner] + world.radius[pairs.other], J_all[rows], sensed, sim.config)
+                    world.radius[pairs.owner] + world.radius[pairs.other], J_all[rows], (sensed[:, 0].copy(), sensed[:, 1].copy()), sim.config)
     return sim, rows, pairs, sensed, law
 
 

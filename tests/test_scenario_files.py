@@ -110,8 +110,8 @@ def test_bundled_files_are_valid(name):
 
 
 def test_generator_is_seeded_and_valid():
-    a, b = random_sector(80, seed=7), random_sector(80, seed=7)
+    a, b = random_sector(80, seed=7, sector_radius=80), random_sector(80, seed=7, sector_radius=80)
     assert a == b and len(a.aircraft) == 80
-    assert random_sector(80, seed=8) != a
+    assert random_sector(80, seed=8, sector_radius=80) != a
     big = uniform_traffic(3000, seed=3)
     assert len(big.aircraft) == 3000            # validation (overlaps, sector) passed
