@@ -142,12 +142,19 @@ def test_lower_priority_agents_never_change_phi(config, data):
     """An agent of a higher class number (lower priority) is not in T_i: moving it changes nothing."""
     q, radius, priority, target, params = config
     i = data.draw(st.integers(0, len(q) - 1))
+    priority = priority.copy()
+    others = [j for j in range(len(q)) if j != i]
+    lower_one = data.draw(st.sampled_from(others))
+    priority[lower_one] = max(priority[lower_one], priority[i] + 1)   # at least one lower-priority agent
     lower = np.flatnonzero(priority > priority[i])
-    assume(lower.size > 0)
     phi, grad = evaluate_field(q, radius, priority, target, params)
     moved = q.copy()
-    moved[lower] += np.array(data.draw(st.tuples(st.floats(-2, 2), st.floats(-2, 2))))
-    assume(np.all(np.hypot(*moved.T) + radius < R_W))
+    shift = np.array(data.draw(st.tuples(st.floats(-2, 2), st.floats(-2, 2))))
+    # move them (overlaps with i allowed: a lower-priority agent is invisible to i) but keep them
+    # inside the workspace by shrinking the shift where needed
+    moved[lower] += shift
+    outside = np.hypot(*moved.T) + radius >= R_W
+    moved[outside] = q[outside]
     phi2, grad2 = evaluate_field(moved, radius, priority, target, params)
     assert phi2[i] == phi[i]
     assert np.array_equal(grad2[i], grad[i])
