@@ -1,7 +1,8 @@
 """The simulation service: the one owner of the live world.
 
-Owns :class:`SimulationService` and its small helpers (the command object, the event log, the
-scenario catalogue, the real-time pacer and the step meter).  Everything that changes the world —
+Owns :class:`SimulationService` and its command object; the event log (server.event_log), the
+scenario catalogue (server.catalog), pacing and step measurement (server.pacing) and the errors and
+value checks (server.errors) live in modules of their own.  Everything that changes the world —
 REST calls, the 3D viewer's GUI, the runner's own steps — goes through one lock and one ordered
 command queue; readers only ever get the latest immutable :class:`~server.snapshot.Snapshot`.
 
@@ -25,7 +26,6 @@ import threading
 import time
 import traceback
 from collections import deque
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -35,114 +35,29 @@ from pydantic import ValidationError
 from nav_core.engine import Simulation
 from nav_core.field import field_on_grid
 from nav_core.scenario import (MODE_BY_NAME, AircraftSpec, Scenario, ScenarioError, Units, aircraft_rows,
-                               build_simulation, bundled_scenarios, dump_scenario, load_scenario, parse_scenario,
-                               problems_of)
-from nav_core.state import Mode, in_world, resolve_class
+                               build_simulation, parse_scenario, problems_of)
+from nav_core.state import Mode, in_world
 
+from .catalog import ScenarioCatalog
+# the errors and helpers are re-exported: callers import them from here with the service
+from .errors import (ConflictError, FieldError, InjectedFault, NotFoundError, ServiceBusy,  # noqa: F401
+                     check_finite, check_priority, check_speed, resolve_change)
+from .event_log import EventLog
+from .pacing import Pacer, RunnerStats, StepMeter  # noqa: F401
 from .snapshot import Snapshot, build_snapshot
 
 logger = logging.getLogger("nfatc.service")
 
 COMMAND_PICKUP_TIMEOUT = 10.0   # s a caller waits for the runner to take its command
 COMMAND_RUN_TIMEOUT = 600.0     # s a caller waits for a taken command to finish (long manual steps)
-LAG_LIMIT = 1.0                 # wall seconds the runner may fall behind before dropping time
 MAX_BATCH_WALL = 0.1            # s of stepping before the runner re-reads the clock
 IDLE_WAIT = 0.25                # s the paused runner sleeps between looks at its queue
-EVENT_CAPACITY = 100_000        # events kept in memory (oldest dropped first)
 MAX_STEP_COUNT = 10_000
 FIELD_SIZES = (8, 256)
 CONTROLLER_KEYS = ("k", "coop_threshold", "coop_max", "eps", "eps_omega", "k_phi")
-MAX_PRIORITY = 1000
 
 
-# ---------------------------------------------------------------------------- errors
-class NotFoundError(KeyError):
-    """Unknown callsign or scenario (HTTP 404)."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(message)
-        self.field, self.message = field, message
-
-    def __str__(self) -> str:
-        return self.message
-
-
-class ConflictError(Exception):
-    """The request conflicts with the current state: duplicate, overlap, name taken (HTTP 409)."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(message)
-        self.field, self.message = field, message
-
-
-class FieldError(ValueError):
-    """Invalid values, each problem naming its field (HTTP 422)."""
-
-    def __init__(self, field: str | None = None, message: str = "", problems: list[dict[str, str]] | None = None):
-        self.problems = problems if problems is not None else [{"field": field or "body", "message": message}]
-        super().__init__("; ".join(f"{p['field']}: {p['message']}" for p in self.problems))
-
-
-class ServiceBusy(RuntimeError):
-    """The runner did not take a command in time (HTTP 503); nothing was changed."""
-
-
-class InjectedFault(RuntimeError):
-    """Raised inside a step by :meth:`SimulationService.inject_fault` (tests)."""
-
-
-# ---------------------------------------------------------------------------- value checks
-def check_speed(value: float | str | None) -> float | None:
-    """A run speed: a finite real-time factor > 0, or None / "max" for as fast as possible."""
-    if value is None or value == "max":
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise FieldError("speed", "must be a number > 0 or 'max'")
-    value = float(value)
-    if not math.isfinite(value) or value <= 0:
-        raise FieldError("speed", "must be a finite number > 0 or 'max'")
-    return value
-
-
-def check_priority(value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise FieldError("priority", f"must be an integer 0..{MAX_PRIORITY}")
-    if not 0 <= int(value) <= MAX_PRIORITY:
-        raise FieldError("priority", f"must be in 0..{MAX_PRIORITY}")
-    return int(value)
-
-
-def check_finite(field: str, value: Any, minimum: float | None = None, strict: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise FieldError(field, "must be a number")
-    value = float(value)
-    if not math.isfinite(value):
-        raise FieldError(field, "must be finite")
-    if minimum is not None and (value <= minimum if strict else value < minimum):
-        raise FieldError(field, f"must be {'>' if strict else '>='} {minimum:g}")
-    return value
-
-
-def resolve_change(old: tuple[int, Mode], priority: int | None, mode: Mode | None) -> tuple[int, Mode]:
-    """The (class, mode) an operator's partial change means for an entity now at ``old``.
-
-    priority only: 0 is an emergency, >= 1 normal NF control; mode only: class-0 modes take
-    priority 0, normal keeps the current class (which must be >= 1); both: must agree.
-    """
-    if priority is None and mode is None:
-        return old
-    if priority is None:
-        if mode != Mode.NORMAL:
-            return 0, Mode(mode)
-        if old[0] == 0:
-            raise FieldError("priority", "mode normal needs a priority >= 1")
-        return old[0], Mode.NORMAL
-    try:
-        return resolve_class(priority, mode)
-    except ValueError as error:
-        raise FieldError("mode" if mode is not None else "priority", str(error)) from None
-
-
+# ---------------------------------------------------------------------------- helpers
 def simulation_of(scenario: Scenario) -> Simulation:
     """build_simulation, with a scenario that validates but cannot be built reported as a FieldError."""
     try:
@@ -172,181 +87,6 @@ class Command:
         self.result: Any = None
         self.error: BaseException | None = None
         self.snapshot: Snapshot | None = None
-
-
-# ---------------------------------------------------------------------------- event log
-class EventLog:
-    """Append-only, thread-safe event list with a service-wide sequence number (never reset)."""
-
-    def __init__(self, capacity: int = EVENT_CAPACITY):
-        self._lock = threading.Lock()
-        self._events: list[dict[str, Any]] = []
-        self._seq = 0
-        self._capacity = capacity
-
-    @property
-    def last_seq(self) -> int:
-        return self._seq
-
-    def extend(self, events: list[dict[str, Any]]) -> None:
-        with self._lock:
-            for event in events:
-                self._seq += 1
-                event["seq"] = self._seq
-                self._events.append(event)
-            if len(self._events) > self._capacity:
-                del self._events[: len(self._events) - self._capacity + self._capacity // 10]
-
-    def page(self, since: int = 0, kind: str | None = None, limit: int = 100) -> tuple[list[dict[str, Any]], int]:
-        """Events with seq > since (of one type if given), oldest first; and the next ``since``."""
-        with self._lock:
-            if not self._events:
-                return [], self._seq
-            start = max(0, since - self._events[0]["seq"] + 1)
-            out: list[dict[str, Any]] = []
-            for event in self._events[start:]:
-                if kind is None or event["type"] == kind:
-                    out.append(dict(event))
-                    if len(out) >= limit:
-                        return out, event["seq"]
-            return out, self._seq
-
-
-# ---------------------------------------------------------------------------- scenario catalogue
-class ScenarioCatalog:
-    """Bundled scenario files plus uploaded ones (in memory, and as YAML in ``store_dir`` if given)."""
-
-    def __init__(self, store_dir: str | Path | None = None):
-        self._lock = threading.Lock()
-        self._uploaded: dict[str, tuple[Scenario, str]] = {}
-        self._parsed: dict[Path, tuple[float, Scenario]] = {}
-        self.store_dir = Path(store_dir) if store_dir is not None else None
-        if self.store_dir is not None:
-            self.store_dir.mkdir(parents=True, exist_ok=True)
-            for path in sorted(self.store_dir.glob("*.yaml")):
-                try:
-                    self._uploaded[path.stem] = (load_scenario(path), "stored")
-                except ScenarioError as error:
-                    logger.warning("skipping stored scenario %s: %s", path.name, error)
-
-    def _bundled(self, path: Path) -> Scenario:
-        mtime = path.stat().st_mtime
-        cached = self._parsed.get(path)
-        if cached is None or cached[0] != mtime:
-            cached = (mtime, load_scenario(path))
-            self._parsed[path] = cached
-        return cached[1]
-
-    def entries(self) -> list[dict[str, str]]:
-        out = []
-        with self._lock:
-            for name, path in bundled_scenarios().items():
-                try:
-                    out.append({"name": name, "description": self._bundled(path).description, "source": "bundled"})
-                except (ScenarioError, OSError) as error:
-                    logger.debug("bundled scenario %s does not load: %s", name, error)
-            for name, (scenario, source) in sorted(self._uploaded.items()):
-                out.append({"name": name, "description": scenario.description, "source": source})
-        return out
-
-    def names(self) -> list[str]:
-        return [entry["name"] for entry in self.entries()]
-
-    def get(self, name: str) -> Scenario:
-        with self._lock:
-            if name in self._uploaded:
-                return self._uploaded[name][0]
-            path = bundled_scenarios().get(name)
-            if path is not None:
-                return self._bundled(path)
-        raise NotFoundError("scenario", f"no scenario named {name!r}")
-
-    def add(self, scenario: Scenario) -> dict[str, str]:
-        with self._lock:
-            if scenario.name in self._uploaded or scenario.name in bundled_scenarios():
-                raise ConflictError("name", f"a scenario named {scenario.name!r} already exists")
-            source = "uploaded"
-            if self.store_dir is not None:
-                dump_scenario(scenario, self.store_dir / f"{scenario.name}.yaml")
-                source = "stored"
-            self._uploaded[scenario.name] = (scenario, source)
-        return {"name": scenario.name, "description": scenario.description, "source": source}
-
-
-# ---------------------------------------------------------------------------- pacing and measurement
-class Pacer:
-    """Maps wall time to sim time (sim = anchor_sim + (wall - anchor_wall) x speed)."""
-
-    def __init__(self) -> None:
-        self.anchor_wall = time.monotonic()
-        self.anchor_sim = 0.0
-        self.last_clamp = -math.inf
-        self.timeline = 0           # bumped on every re-anchor, so a running batch knows to stop
-
-    def anchor(self, sim_time: float) -> None:
-        self.anchor_wall, self.anchor_sim = time.monotonic(), sim_time
-        self.timeline += 1
-
-    def due(self, sim_time: float, dt: float, speed: float, now: float) -> tuple[int, float]:
-        """(steps due now, wall seconds until the next one is due when none is)."""
-        backlog = self.anchor_sim + (now - self.anchor_wall) * speed - sim_time
-        limit = LAG_LIMIT * speed
-        if backlog > limit + dt:
-            self.anchor_wall, self.anchor_sim = now, sim_time + limit   # drop the excess
-            self.last_clamp = now
-            backlog = limit
-        if backlog + 1e-9 * dt >= dt:
-            return int(math.floor(backlog / dt + 1e-9)), 0.0
-        return 0, (dt - backlog) / speed
-
-
-@dataclass(frozen=True)
-class RunnerStats:
-    step_ms: float | None = None            # moving average of one Simulation.step()
-    us_per_agent_step: float | None = None
-    snapshot_ms: float | None = None        # moving average of building one snapshot
-    steps_per_second: float | None = None   # achieved, over the last few seconds of wall time
-    achieved_rtf: float | None = None       # sim seconds per wall second, same window
-    window: float = 0.0                     # wall seconds the achieved figures cover
-    last_clamp: float = -math.inf           # monotonic time the pacer last dropped time
-
-
-class StepMeter:
-    """Moving averages of step cost and the achieved rate (written by one thread only)."""
-
-    ALPHA = 0.1
-
-    def __init__(self) -> None:
-        self.stats = RunnerStats()
-        self._samples: deque[tuple[float, float, int]] = deque()
-        self._window = 2.0
-
-    def restart(self, dt: float, speed: float | None) -> None:
-        self._samples.clear()
-        self._window = max(2.0, 3.0 * dt / speed) if speed else 2.0
-        self.stats = RunnerStats(step_ms=self.stats.step_ms, us_per_agent_step=self.stats.us_per_agent_step,
-                                 snapshot_ms=self.stats.snapshot_ms, last_clamp=self.stats.last_clamp)
-
-    def record(self, step_s: float, snapshot_s: float, agents: int, sim_time: float, step: int,
-               last_clamp: float) -> None:
-        now = time.monotonic()
-        old = self.stats
-
-        def ema(previous: float | None, value: float) -> float:
-            return value if previous is None else previous + self.ALPHA * (value - previous)
-
-        step_ms = ema(old.step_ms, 1e3 * step_s)
-        self._samples.append((now, sim_time, step))
-        while len(self._samples) > 2 and now - self._samples[1][0] >= self._window:
-            self._samples.popleft()
-        first = self._samples[0]
-        span = now - first[0]
-        rate = rtf = None
-        if span > 0.2:
-            rate, rtf = (step - first[2]) / span, (sim_time - first[1]) / span
-        self.stats = RunnerStats(step_ms=step_ms, us_per_agent_step=1e3 * step_ms / agents if agents else None,
-                                 snapshot_ms=ema(old.snapshot_ms, 1e3 * snapshot_s), steps_per_second=rate,
-                                 achieved_rtf=rtf, window=span, last_clamp=last_clamp)
 
 
 # ---------------------------------------------------------------------------- the service

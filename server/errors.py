@@ -1,0 +1,103 @@
+"""Service errors (each maps to one HTTP status) and the checks of operator-supplied values.
+
+Owns NotFoundError (404), ConflictError (409), FieldError (422, names the field), ServiceBusy (503),
+InjectedFault (tests), and check_speed / check_priority / check_finite / resolve_change, which
+raise FieldError before anything is changed.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from nav_core.state import Mode, resolve_class
+
+MAX_PRIORITY = 1000
+
+
+class NotFoundError(KeyError):
+    """Unknown callsign or scenario (HTTP 404)."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field, self.message = field, message
+
+    def __str__(self) -> str:
+        return self.message
+
+
+class ConflictError(Exception):
+    """The request conflicts with the current state: duplicate, overlap, name taken (HTTP 409)."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field, self.message = field, message
+
+
+class FieldError(ValueError):
+    """Invalid values, each problem naming its field (HTTP 422)."""
+
+    def __init__(self, field: str | None = None, message: str = "", problems: list[dict[str, str]] | None = None):
+        self.problems = problems if problems is not None else [{"field": field or "body", "message": message}]
+        super().__init__("; ".join(f"{p['field']}: {p['message']}" for p in self.problems))
+
+
+class ServiceBusy(RuntimeError):
+    """The runner did not take a command in time (HTTP 503); nothing was changed."""
+
+
+class InjectedFault(RuntimeError):
+    """Raised inside a step by :meth:`SimulationService.inject_fault` (tests)."""
+
+
+def check_speed(value: float | str | None) -> float | None:
+    """A run speed: a finite real-time factor > 0, or None / "max" for as fast as possible."""
+    if value is None or value == "max":
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise FieldError("speed", "must be a number > 0 or 'max'")
+    value = float(value)
+    if not math.isfinite(value) or value <= 0:
+        raise FieldError("speed", "must be a finite number > 0 or 'max'")
+    return value
+
+
+def check_priority(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise FieldError("priority", f"must be an integer 0..{MAX_PRIORITY}")
+    if not 0 <= int(value) <= MAX_PRIORITY:
+        raise FieldError("priority", f"must be in 0..{MAX_PRIORITY}")
+    return int(value)
+
+
+def check_finite(field: str, value: Any, minimum: float | None = None, strict: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise FieldError(field, "must be a number")
+    value = float(value)
+    if not math.isfinite(value):
+        raise FieldError(field, "must be finite")
+    if minimum is not None and (value <= minimum if strict else value < minimum):
+        raise FieldError(field, f"must be {'>' if strict else '>='} {minimum:g}")
+    return value
+
+
+def resolve_change(old: tuple[int, Mode], priority: int | None, mode: Mode | None) -> tuple[int, Mode]:
+    """The (class, mode) an operator's partial change means for an entity now at ``old``.
+
+    priority only: 0 is an emergency, >= 1 normal NF control; mode only: class-0 modes take
+    priority 0, normal keeps the current class (which must be >= 1); both: must agree.
+    """
+    if priority is None and mode is None:
+        return old
+    if priority is None:
+        if mode != Mode.NORMAL:
+            return 0, Mode(mode)
+        if old[0] == 0:
+            raise FieldError("priority", "mode normal needs a priority >= 1")
+        return old[0], Mode.NORMAL
+    try:
+        return resolve_class(priority, mode)
+    except ValueError as error:
+        raise FieldError("mode" if mode is not None else "priority", str(error)) from None
