@@ -54,31 +54,52 @@ def aircraft_summary(sim: Simulation) -> list[dict[str, Any]]:
     return out
 
 
-def summary(sim: Simulation, wall_time: float | None = None, scenario_name: str | None = None) -> dict[str, Any]:
-    """The run's figures.  ``los_controlled``: LoS events with a controlled aircraft;
-    ``min_clearance``: min over pairs with a controlled aircraft of |q_i-q_j| - r_i - r_j."""
+STALLED_SPEED_FRACTION = 0.01   # a controlled aircraft slower than this fraction of u_d, short of its target
+
+
+def run_metrics(sim: Simulation) -> dict[str, Any]:
+    """The run's scalar figures, vectorised over every row ever in the world (cheap enough to take
+    after every step).  ``stuck``: controlled aircraft still flying, not arrived (at the end of a
+    run: not arrived by the end); ``stalled``: of those, the ones (nearly) stopped short of their
+    target; ``past_bound``: of those, the ones past 1/(u_d eps)."""
     w = sim.world
-    aircraft = aircraft_summary(sim)
-    controlled = [a for a in aircraft if a["mode"] == "normal"]
-    ratios = [a["arrival_ratio"] for a in aircraft if a["arrival_ratio"] is not None]
-    steps = int(w.step_index)
-    result: dict[str, Any] = {
-        "scenario": scenario_name,
-        "time": float(w.time),
-        "steps": steps,
-        "aircraft_count": len(aircraft),
-        "controlled_count": len(controlled),
+    bound = sim.bound
+    arrived = np.isfinite(w.arrival_time)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = w.arrival_time[arrived] / bound[arrived]
+    ratio = ratio[np.isfinite(ratio)]
+    flying = (w.mode == Mode.NORMAL) & (w.status == Status.ACTIVE)
+    distance = np.hypot(w.position[:, 0] - w.target[:, 0], w.position[:, 1] - w.target[:, 1])
+    stalled = flying & (np.abs(w.speed) < STALLED_SPEED_FRACTION * w.desired_speed) & (distance > w.arrival_radius)
+    return {
         "los_controlled": int(sim.los_events_controlled),
         "los_uncontrolled": int(sim.los_events_uncontrolled),
         "min_clearance": _finite(sim.min_clearance_controlled),
-        "arrivals": sum(a["arrived"] for a in aircraft),
-        "worst_arrival_ratio": max(ratios) if ratios else None,
+        "arrivals": int(arrived.sum()),
+        "worst_arrival_ratio": float(ratio.max()) if ratio.size else None,
         "limited_steps": int(w.limited_steps.sum()),
         "limited_aircraft": int(np.count_nonzero(w.limited_steps)),
         "max_speed_demand": _finite(np.max(w.max_speed_demand, initial=0.0)),
-        "past_bound": sum(a["past_bound"] for a in aircraft),
-        "stuck": sum(a["stuck"] for a in controlled),
+        "past_bound": int((flying & (w.time - w.spawn_time > bound)).sum()),
+        "stuck": int(flying.sum()),
+        "stalled": int(stalled.sum()),
         "boundary_violations": int(sim.boundary_violations),
+    }
+
+
+def summary(sim: Simulation, wall_time: float | None = None, scenario_name: str | None = None) -> dict[str, Any]:
+    """The run's figures (run_metrics) plus one entry per aircraft.  ``los_controlled``: LoS events
+    with a controlled aircraft; ``min_clearance``: min over pairs with a controlled aircraft of
+    |q_i-q_j| - r_i - r_j."""
+    w = sim.world
+    aircraft = aircraft_summary(sim)
+    result: dict[str, Any] = {
+        "scenario": scenario_name,
+        "time": float(w.time),
+        "steps": int(w.step_index),
+        "aircraft_count": len(aircraft),
+        "controlled_count": sum(a["mode"] == "normal" for a in aircraft),
+        **run_metrics(sim),
         "aircraft": aircraft,
     }
     if wall_time is not None:

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from nav_core import metrics as nav_metrics
 from nav_core.engine import Simulation
 from nav_core.params import NFParams
 from nav_core.scenario import Units
@@ -27,7 +28,6 @@ from nav_core.state import MODE_NAMES, STATUS_NAMES, Mode, Status, controlled, i
 
 MODE_NAME_TABLE = np.array([MODE_NAMES[m] for m in sorted(MODE_NAMES)], dtype=object)
 STATUS_NAME_TABLE = np.array([STATUS_NAMES[s] for s in sorted(STATUS_NAMES)], dtype=object)
-STUCK_SPEED_FRACTION = 0.01   # a controlled aircraft slower than this fraction of u_d, not arrived
 
 
 class RowIndex:
@@ -130,29 +130,13 @@ def _frozen(array: np.ndarray) -> np.ndarray:
 
 
 def run_metrics(sim: Simulation) -> dict[str, Any]:
-    """The run's safety and efficiency figures over every row ever in the world."""
-    world = sim.world
-    bound = sim.bound
-    arrived = np.isfinite(world.arrival_time)
-    ratio = world.arrival_time[arrived] / bound[arrived]
-    ratio = ratio[np.isfinite(ratio)]
-    is_controlled = controlled(world)
-    active = world.status == Status.ACTIVE
-    elapsed = world.time - world.spawn_time
-    distance = np.hypot(world.position[:, 0] - world.target[:, 0], world.position[:, 1] - world.target[:, 1])
-    stuck = is_controlled & active & (np.abs(world.speed) < STUCK_SPEED_FRACTION * world.desired_speed) \
-        & (distance > world.arrival_radius)
-    min_clearance = sim.min_clearance_controlled
-    return {
-        "los_controlled": int(sim.los_events_controlled),
-        "los_uncontrolled": int(sim.los_events_uncontrolled),
-        "min_clearance": float(min_clearance) if np.isfinite(min_clearance) else None,
-        "arrivals": int(arrived.sum()),
-        "worst_arrival_ratio": float(ratio.max()) if ratio.size else None,
-        "limited_steps_total": int(world.limited_steps.sum()),
-        "past_bound": int((is_controlled & active & (elapsed > bound)).sum()),
-        "stuck": int(stuck.sum()),
-    }
+    """GET /api/simulation's metrics: nav_core's run metrics, in the API's names (``stuck`` there is
+    an aircraft (nearly) stopped short of its target, nav_core's ``stalled``)."""
+    m = nav_metrics.run_metrics(sim)
+    return {"los_controlled": m["los_controlled"], "los_uncontrolled": m["los_uncontrolled"],
+            "min_clearance": m["min_clearance"], "arrivals": m["arrivals"],
+            "worst_arrival_ratio": m["worst_arrival_ratio"], "limited_steps_total": m["limited_steps"],
+            "past_bound": m["past_bound"], "stuck": m["stalled"]}
 
 
 def _counts(world_status: np.ndarray, priority: np.ndarray, mode_code: np.ndarray) -> dict[str, dict[str, int]]:
