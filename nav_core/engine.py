@@ -60,11 +60,6 @@ class StepReport:
     new_events: int
 
 
-def _finite_or_none(value: float) -> float | None:
-    value = float(value)
-    return value if np.isfinite(value) else None
-
-
 def time_bound(desired_speed: np.ndarray, eps: float) -> np.ndarray:
     """t_i,max = 1 / (u_di eps)."""
     with np.errstate(divide="ignore"):
@@ -233,6 +228,20 @@ class Simulation:
         if len(self.events) > self.max_events * 1.25:
             del self.events[: len(self.events) - self.max_events]
         return event
+
+    def log_many(self, kind: str, rows: list[dict[str, Any]]) -> None:
+        """Log one event per dict of ``rows`` (same type, same instant): the bulk path for onsets."""
+        if not rows:
+            return
+        t, step = float(self.world.time), int(self.world.step_index)
+        seq = self._seq
+        for data in rows:
+            seq += 1
+            data.update(seq=seq, type=kind, t=t, step=step)
+        self._seq = seq
+        self.events.extend(rows)
+        if len(self.events) > self.max_events * 1.25:
+            del self.events[: len(self.events) - self.max_events]
 
     def los_rows(self) -> tuple[np.ndarray, np.ndarray]:
         """Row indices (i, j), i < j, of the pairs in loss of separation after the last step."""
@@ -481,14 +490,15 @@ class Simulation:
         keys = ni.take(in_los).astype(np.int64) * PAIR_KEY + nj.take(in_los)
         onsets = in_los[~np.isin(keys, self.los_keys)]
         self.los_keys = np.sort(keys)
-        for p in onsets:
-            is_ctrl = bool(with_controlled[p])
-            if is_ctrl:
-                self.los_events_controlled += 1
-            else:
-                self.los_events_uncontrolled += 1
-            self.log("loss_of_separation", pair=[str(world.callsign[ni[p]]), str(world.callsign[nj[p]])],
-                     distance=float(distance[p]), separation=float(near_sum[p]), controlled=is_ctrl)
+        if onsets.size:
+            ctrl = with_controlled[onsets]
+            self.los_events_controlled += int(ctrl.sum())
+            self.los_events_uncontrolled += int(onsets.size - ctrl.sum())
+            callsign = world.callsign
+            self.log_many("loss_of_separation", [
+                {"pair": [a, b], "distance": d, "separation": r, "controlled": c}
+                for a, b, d, r, c in zip(callsign[ni[onsets]].tolist(), callsign[nj[onsets]].tolist(),
+                                         distance[onsets].tolist(), near_sum[onsets].tolist(), ctrl.tolist())])
 
         # --- deviation from the straight start-target segment (component arrays, all rows; rows
         # not in the world do not move, so their maximum cannot change) ---------------------------
@@ -541,10 +551,11 @@ class Simulation:
         if starting.any():
             last = self.last_limit_event
             due = np.flatnonzero(starting & ~(t - last < self.limit_event_interval))
-            for index in due:
-                self.log("limit_binding", callsign=str(world.callsign[index]),
-                         limited_steps=int(world.limited_steps[index]),
-                         speed_demand=_finite_or_none(world.max_speed_demand[index]))
+            demand = world.max_speed_demand[due]
+            self.log_many("limit_binding", [
+                {"callsign": callsign, "limited_steps": steps, "speed_demand": value if np.isfinite(value) else None}
+                for callsign, steps, value in zip(world.callsign[due].tolist(), world.limited_steps[due].tolist(),
+                                                  demand.tolist())])
             last[due] = t
         self.last_limited = limited
 
