@@ -210,12 +210,6 @@ class RowProducts:
         return (before_rate * after + before * after_rate)[self.position]
 
 
-def leave_one_out_products(g: np.ndarray, owner: np.ndarray, slot: np.ndarray, rows: int,
-                           width: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per pair, the product of the owner's other factors; per row, the product of all (G_i)."""
-    return RowProducts(owner, slot, rows, width).products(g)
-
-
 def field_kernel_xy(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarray, radius: np.ndarray,
                     owner: np.ndarray, slot: np.ndarray, width: int, dx: np.ndarray, dy: np.ndarray,
                     radius_sum: np.ndarray, params: NFParams, dist2: np.ndarray | None = None,

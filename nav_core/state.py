@@ -1,9 +1,9 @@
 """The simulated world as a struct of arrays: one numpy array per quantity, one row per entity.
 
 Owns: the row layout (:class:`World`), the integer codes for modes, profiles and statuses, and the
-pure helpers that add rows, select rows and change an entity's class or mode.  Rows are never
-reordered during a run (an exited aircraft keeps its row with status EXITED), so indices stay valid
-between steps; ``compact`` drops finished rows when a caller wants to reclaim them.
+pure helpers that make, join and select rows and resolve an operator's (class, mode) change.  Rows
+are never reordered during a run (an exited aircraft keeps its row with status EXITED), so indices
+stay valid between steps.
 
 Internal units: lengths in the scenario's length unit, time in seconds, speeds in length/s,
 headings and turn rates in radians (counter-clockwise from +x).
@@ -139,11 +139,6 @@ def concat(world: World, rows: World) -> World:
     return World(**values, time=world.time, step_index=world.step_index)
 
 
-def take(world: World, index: np.ndarray) -> World:
-    values = {name: getattr(world, name)[index] for name in ARRAY_FIELDS}
-    return World(**values, time=world.time, step_index=world.step_index)
-
-
 def in_world(world: World) -> np.ndarray:
     """Rows that are present in the sector: active or holding."""
     return world.status <= Status.HOLDING
@@ -152,11 +147,6 @@ def in_world(world: World) -> np.ndarray:
 def controlled(world: World) -> np.ndarray:
     """Rows steered by the NF law: present, class >= 1, normal mode."""
     return in_world(world) & (world.priority >= 1) & (world.mode == Mode.NORMAL)
-
-
-def compact(world: World) -> World:
-    """Drop exited and removed rows (indices change: callers must drop index caches)."""
-    return take(world, np.flatnonzero(in_world(world)))
 
 
 def resolve_class(priority: int, mode: Mode | None) -> tuple[int, Mode]:
@@ -174,15 +164,3 @@ def resolve_class(priority: int, mode: Mode | None) -> tuple[int, Mode]:
     if priority >= 1 and mode != Mode.NORMAL:
         raise ValueError(f"mode {MODE_NAMES[Mode(mode)]} is class 0: priority must be 0")
     return priority, Mode(mode)
-
-
-def set_class(world: World, index: int, priority: int, mode: Mode | None = None) -> None:
-    """Change one entity's priority class and mode in place (takes effect at the next step)."""
-    priority, mode = resolve_class(priority, mode)
-    world.priority[index] = priority
-    world.mode[index] = mode
-    if mode in (Mode.OBSTACLE,):
-        world.speed[index] = 0.0
-        world.turn_rate[index] = 0.0
-    if mode == Mode.MOVING_OBSTACLE:
-        world.turn_rate[index] = 0.0
