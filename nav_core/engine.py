@@ -154,6 +154,10 @@ def _nf_inputs_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pair
     low = np.where(forward_only, limits.speed_min if limits.speed_min is not None else 0.5 * desired, -cap)
     high = np.where(forward_only, limits.speed_max if limits.speed_max is not None else cap, cap)
     u = np.clip(u_law, low, high)
+    if limits.acceleration_max is not None:              # aircraft: speed changes at a bounded rate
+        previous = world.speed[rows]
+        step = limits.acceleration_max * config.dt
+        u = np.where(forward_only, np.clip(u, previous - step, previous + step), u)
     speed_bound = np.abs(u - u_law) > 1e-12 * np.maximum(desired, 1e-300)
     # An arrived agent holding at its target with no close threat is parked: the law's demand there
     # (|u| ~ eps u_d R_w^2 / (2 d) as P_i -> 0) is a discrete-time artefact that would make it

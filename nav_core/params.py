@@ -74,12 +74,14 @@ class MotionLimits:
     aircraft profile: speed_min <= u <= speed_max (forward only), |w| <= turn_rate_max.
     Speeds are absolute (length/s); ``None`` for the aircraft band means "use the unicycle cap
     relative to u_d" (speed_min 0 is then replaced by 0.5 u_d so an aircraft never stops).
+    acceleration_max bounds how fast an aircraft's speed may change from one step to the next.
     """
 
     speed_cap_factor: float = 2.0
     turn_rate_max: float = 4.0
     speed_min: float | None = None
     speed_max: float | None = None
+    acceleration_max: float | None = None   # aircraft profile: |du/dt| (length/s^2); None = unlimited
 
     def replace(self, **changes: Any) -> "MotionLimits":
         return replace(self, **changes)

@@ -65,6 +65,7 @@ class LimitsSpec(Strict):
     speed_min: NonNegative | None = None     # aircraft profile (display speed units)
     speed_max: Positive | None = None
     turn_rate_max: Positive = 229.18         # deg/s (4 rad/s, the paper-like default)
+    acceleration_max: Positive | None = None  # aircraft profile: speed units per second (kt/s for atc)
     speed_cap_factor: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 2.0
 
     @model_validator(mode="after")
@@ -321,7 +322,9 @@ def motion_limits(scenario: Scenario) -> MotionLimits:
     units, lim = Units(scenario.units), scenario.limits
     return MotionLimits(speed_cap_factor=lim.speed_cap_factor, turn_rate_max=math.radians(lim.turn_rate_max),
                         speed_min=None if lim.speed_min is None else float(units.speed_in(lim.speed_min)),
-                        speed_max=None if lim.speed_max is None else float(units.speed_in(lim.speed_max)))
+                        speed_max=None if lim.speed_max is None else float(units.speed_in(lim.speed_max)),
+                        acceleration_max=None if lim.acceleration_max is None
+                        else float(units.speed_in(lim.acceleration_max)))
 
 
 def step_config(scenario: Scenario) -> StepConfig:

@@ -151,3 +151,22 @@ def test_phi_dot_others_matches_finite_difference():
     fd = (moved[0] - moved[1]) / (2 * h)
     assert np.allclose(law.phi_dot_others, fd, rtol=1e-5, atol=1e-9)
     assert np.any(np.abs(law.phi_dot_others) > 1e-6)
+
+
+def test_acceleration_limit_bounds_speed_changes_and_is_counted():
+    """limits.acceleration_max (aircraft profile): |u(t+dt) - u(t)| <= a dt, and binding steps count."""
+    from nav_core.scenario import parse_scenario
+
+    from nav_core.generator import random_sector
+
+    data = random_sector(30, seed=3).model_dump()
+    data["limits"]["acceleration_max"] = 2.0            # kt/s
+    sim = build_simulation(parse_scenario(data))
+    step = 2.0 / 3600.0 * sim.config.dt
+    before = sim.world.speed.copy()
+    for _ in range(60):
+        sim.step()
+        flying = in_world(sim.world)
+        assert np.all(np.abs(sim.world.speed - before)[flying] <= step * (1 + 1e-9))
+        before = sim.world.speed.copy()
+    assert sim.world.speed_capped_steps.sum() > 0
