@@ -76,11 +76,14 @@ def turn_law(heading: np.ndarray, phi_nh: np.ndarray, phi_nh_dot: np.ndarray, k_
 
 
 def integrate(position: np.ndarray, heading: np.ndarray, u: np.ndarray, w: np.ndarray,
-              dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact unicycle motion for constant (u, w) over dt: x' = u cos phi, y' = u sin phi, phi' = w."""
+              dt: float, J: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Exact unicycle motion for constant (u, w) over dt: x' = u cos phi, y' = u sin phi, phi' = w.
+
+    J: [cos phi, sin phi] of ``heading`` when the caller has it already."""
+    cos0, sin0 = (np.cos(heading), np.sin(heading)) if J is None else (J[:, 0], J[:, 1])
     new_heading = heading + w * dt
     straight = np.abs(w * dt) < 1e-9
-    w_safe = np.where(straight, 1.0, w)
-    dx = np.where(straight, u * np.cos(heading) * dt, u / w_safe * (np.sin(new_heading) - np.sin(heading)))
-    dy = np.where(straight, u * np.sin(heading) * dt, -u / w_safe * (np.cos(new_heading) - np.cos(heading)))
+    radius = u / np.where(straight, 1.0, w)                       # u / w on the arcs
+    dx = np.where(straight, u * cos0 * dt, radius * (np.sin(new_heading) - sin0))
+    dy = np.where(straight, u * sin0 * dt, -radius * (np.cos(new_heading) - cos0))
     return position + np.column_stack([dx, dy]), wrap_angle(new_heading)

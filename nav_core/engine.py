@@ -170,7 +170,7 @@ def _nf_inputs_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pair
     # phi_nh_dot: the exact derivative of grad_i along the motion of i (u_i just computed) and of
     # its close threats (sensed velocities), by forward mode through the field's intermediates.
     vx, vy = u * J[:, 0], u * J[:, 1]
-    grad_dot = field_rate(field, params, vx, vy, vx[owner_row] - vjx, vy[owner_row] - vjy)
+    grad_dot = field_rate(field, params, vx, vy, vx.take(owner_row) - vjx, vy.take(owner_row) - vjy)
     phi_nh = control.nonholonomic_heading(grad, q, target, world.target_heading[rows], forward_only)
     phi_nh_dot = control.heading_rate(grad, grad_dot)
     w_law = control.turn_law(heading[rows], phi_nh, phi_nh_dot, params.k_phi, params.eps_omega)
@@ -399,7 +399,7 @@ class Simulation:
 
         self._uncontrolled_inputs(present, u_new, w_new)
         moving = present & ~((world.status == Status.HOLDING) & (world.mode != Mode.NORMAL))
-        new_position, new_heading = control.integrate(position, heading, u_new, w_new, dt)
+        new_position, new_heading = control.integrate(position, heading, u_new, w_new, dt, J_all)
         world.position = np.where(moving[:, None], new_position, position)
         world.heading = np.where(moving, new_heading, heading)
         world.speed = np.where(moving, u_new, world.speed)

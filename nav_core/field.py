@@ -159,7 +159,7 @@ class RowProducts:
         self.runs = runs.tolist()
         self.offsets = (np.cumsum(runs) - runs).tolist()
         # slot-major position of every pair
-        self.position = (np.cumsum(runs) - runs)[slot] + rank[owner] if owner.size else np.zeros(0, dtype=np.int64)
+        self.position = (np.cumsum(runs) - runs).take(slot) + rank.take(owner) if owner.size else np.zeros(0, dtype=np.int64)
 
     def _slot_major(self, values: np.ndarray) -> np.ndarray:
         out = np.empty_like(values)
