@@ -22,6 +22,13 @@ from nav_core.scenario import build_simulation, load_scenario, nf_params  # noqa
 CLASS_COLOURS = ["#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd", "#7f7f7f"]
 
 
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def _world_of(name: str):
     scenario = load_scenario(name)
     return scenario, build_simulation(scenario)
@@ -49,11 +56,7 @@ def shapes(out: Path) -> Path:
     axes[1].set(xlabel=r"$\|q_i\|$", ylabel=r"$\beta_i$", title=r"workspace boundary ($R_w$=20)")
     for ax in axes:
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = out / "shapes.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "shapes.png")
 
 
 def phi_cut(out: Path) -> Path:
@@ -63,22 +66,17 @@ def phi_cut(out: Path) -> Path:
     xs = np.linspace(-params.workspace_radius + 0.6, params.workspace_radius - 0.6, 1200)
     points = np.column_stack([xs, np.zeros_like(xs)])
     res = field_at_points(0, points, w.position, w.radius, w.priority, w.target, params)
-    gamma = np.hypot(*(points - w.target[0]).T) ** 2 / params.workspace_radius**2
     fig, ax = plt.subplots(figsize=(10, 4))
     ax.plot(xs, res.obstacle_product, label=r"$G_i$")
     ax.plot(xs, res.boundary, label=r"$\beta_i$")
-    ax.plot(xs, gamma, label=r"$\gamma_i$")
+    ax.plot(xs, res.primal.gamma, label=r"$\gamma_i$")
     ax.plot(xs, res.phi, label=r"$\Phi_i$", lw=2.2, c="k")
     for j in range(1, w.size):
         ax.axvspan(w.position[j, 0] - w.radius[j], w.position[j, 0] + w.radius[j], color="#d62728", alpha=0.08)
     ax.set(xlabel="x (y = 0)", ylim=(-0.05, 1.6), title="three obstacles, limited sensing: the field along y = 0")
     ax.legend(loc="upper right", ncol=4)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = out / "phi_cut.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "phi_cut.png")
 
 
 def phi_map(out: Path, size: int = 300) -> Path:
@@ -99,11 +97,7 @@ def phi_map(out: Path, size: int = 300) -> Path:
     ax.set_aspect("equal")
     ax.set(title=r"$\Phi_i$ with three obstacles and limited sensing", xlabel="x", ylabel="y")
     fig.colorbar(mesh, ax=ax, label=r"$\Phi_i$")
-    fig.tight_layout()
-    path = out / "phi_map.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "phi_map.png")
 
 
 def trajectories(out: Path, name: str) -> Path:
@@ -129,11 +123,7 @@ def trajectories(out: Path, name: str) -> Path:
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
-    fig.tight_layout()
-    path = out / f"{name}.png"
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, out / f"{name}.png")
 
 
 def figures_command(args: argparse.Namespace) -> int:
