@@ -399,6 +399,7 @@ class Simulation:
 
         self._uncontrolled_inputs(present, u_new, w_new)
         moving = present & ~((world.status == Status.HOLDING) & (world.mode != Mode.NORMAL))
+        position_before, speed_before = position, world.speed.copy()
         new_position, new_heading = control.integrate(position, heading, u_new, w_new, dt, J_all)
         world.position = np.where(moving[:, None], new_position, position)
         world.heading = np.where(moving, new_heading, heading)
@@ -407,6 +408,7 @@ class Simulation:
         world.time += dt
         world.step_index += 1
 
+        self._record_motion(position_before, speed_before, limited, is_controlled & (world.status == Status.ACTIVE))
         sensed = np.flatnonzero(close)
         max_move = float(np.max(np.abs(np.where(moving, u_new, 0.0)), initial=0.0)) * dt
         self._detect_events(ci.take(sensed), cj.take(sensed), dist2_u.take(sensed), max_move, is_controlled, limited)
@@ -465,6 +467,19 @@ class Simulation:
             holding = world.status[emergency] == Status.HOLDING
             w[emergency] = np.where(holding, 0.0, np.clip(k_phi * error, -limits.turn_rate_max, limits.turn_rate_max))
             u[emergency] = np.where(holding, 0.0, world.desired_speed[emergency])
+
+    def _record_motion(self, position_before: np.ndarray, speed_before: np.ndarray, at_bound: np.ndarray,
+                       flying: np.ndarray) -> None:
+        """Flight statistics of the step just integrated (world.position / world.speed are the new
+        state): flown path length, time and steps flown under control, steps at a bound, and the
+        speed-change-rate histogram.  at_bound: per row, a speed or rate limit bound this step;
+        flying: controlled rows that were active at the start of the step."""
+        world = self.world
+        step = np.hypot(world.position[:, 0] - position_before[:, 0], world.position[:, 1] - position_before[:, 1])
+        world.path_length += step
+        world.flown_time += np.where(flying, self.config.dt, 0.0)
+        world.controlled_steps += flying
+        world.at_bound_steps += flying & at_bound
 
     def _detect_events(self, ci: np.ndarray, cj: np.ndarray, dist2_before: np.ndarray, max_move: float,
                        is_controlled: np.ndarray, limited: np.ndarray) -> None:

@@ -1,7 +1,8 @@
 """Parameters of the navigation function, the control law and the motion limits.
 
 Owns: :class:`NFParams` (the paper's globals R_w, R_s, k, X, Y, eps, eps_w, k_phi) and
-:class:`MotionLimits` (what real aircraft can do: speed band, turn rate, the unicycle speed cap).
+:class:`MotionLimits` (what real aircraft can do: speed band, acceleration, bank-limited turn rate, the
+unicycle speed cap) and :class:`GuardParams` (the envelope controller and the liveness rules).
 Both are frozen dataclasses of plain floats, in the scenario's internal units (length, seconds,
 radians); nothing here knows about files or units of display.
 """
@@ -68,22 +69,87 @@ class NFParams:
 
 @dataclass(frozen=True)
 class MotionLimits:
-    """What the vehicles can physically do; applied after the law, and counted when they bind.
+    """What the vehicles can physically do (the flight envelope); per-aircraft values in the World
+    (``World.envelope_*``, NaN = these defaults) override them row by row.
 
-    unicycle profile: |u| <= speed_cap_factor * u_d, |w| <= turn_rate_max (bidirectional motion).
-    aircraft profile: speed_min <= u <= speed_max (forward only), |w| <= turn_rate_max.
-    Speeds are absolute (length/s); ``None`` for the aircraft band means "use the unicycle cap
-    relative to u_d" (speed_min 0 is then replaced by 0.5 u_d so an aircraft never stops).
-    acceleration_max bounds how fast an aircraft's speed may change from one step to the next.
+    unicycle profile: |u| <= speed_cap_factor * u_d, |w| <= turn_rate_max (bidirectional motion),
+    the paper's model exactly.
+    aircraft profile: speed_min <= u <= speed_max (forward only); speed rises at most
+    acceleration_max and falls at most deceleration_max per second; the turn rate is bank-limited,
+    |w| <= min(turn_rate_max, gravity tan(bank_angle_max) / V) (coordinated turn at true airspeed V),
+    and needs roll_time seconds to go from level to the full rate (|dw/dt| <= w_max / roll_time).
+    ``None`` for the aircraft band means "use the unicycle cap relative to u_d" (speed_min 0 is
+    then replaced by 0.5 u_d so an aircraft never stops); ``None`` for a rate limit means unlimited;
+    ``gravity`` None (unitless scenarios) means no bank rule, only turn_rate_max.
     """
 
     speed_cap_factor: float = 2.0
     turn_rate_max: float = 4.0
     speed_min: float | None = None
     speed_max: float | None = None
-    acceleration_max: float | None = None   # aircraft profile: |du/dt| (length/s^2); None = unlimited
+    acceleration_max: float | None = None   # aircraft profile: du/dt <= a_up (length/s^2); None = unlimited
+    deceleration_max: float | None = None   # aircraft profile: -du/dt <= a_down; None = acceleration_max
+    bank_angle_max: float | None = None     # rad; with gravity, w_max = g tan(bank) / V
+    gravity: float | None = None            # length/s^2 (atc: 9.80665 m/s^2 in nm/s^2)
+    roll_time: float = 0.0                  # s from wings level to the full turn rate (0 = instant)
+
+    @property
+    def deceleration(self) -> float | None:
+        return self.acceleration_max if self.deceleration_max is None else self.deceleration_max
 
     def replace(self, **changes: Any) -> "MotionLimits":
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class GuardParams:
+    """The envelope controller (``law = "envelope"``, the aircraft profile's default) and the
+    liveness rules (both laws).
+
+    law            "envelope": the paper's field on predicted geometry, filtered so that only
+                   flyable, conflict-free (heading, speed) commands are flown; "paper": the
+                   paper's law clipped to the limits (unicycle rows always fly the paper's law)
+    lookahead      s; conflicts are predicted this far ahead (None: from the envelope, the time a
+                   90 deg turn takes plus the reaction time, at least 120 s)
+    margin         fraction of r_i + r_j added to the separation the filter keeps
+    reaction_time  s; the delay assumed before a commanded manoeuvre starts to bite
+    headings       number of candidate headings the filter weighs (spread over +-180 deg)
+    stall_window   s over which progress toward the fix is measured for stall detection
+    stall_progress a controlled aircraft that closed less than this fraction of u_d * window is stalled
+    boost_time     s a stalled aircraft keeps its temporary right of way
+    """
+
+    law: str = "envelope"
+    lookahead: float | None = None
+    margin: float = 0.15
+    reaction_time: float = 10.0
+    headings: int = 24
+    stall_window: float = 120.0
+    stall_progress: float = 0.2
+    boost_time: float = 180.0
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.law not in ("envelope", "paper"):
+            problems.append("law must be 'envelope' or 'paper'")
+        if self.lookahead is not None and not self.lookahead > 0:
+            problems.append("lookahead must be > 0")
+        if not 0 <= self.margin <= 2:
+            problems.append("margin must be in [0, 2]")
+        if not self.reaction_time >= 0:
+            problems.append("reaction_time must be >= 0")
+        if not 4 <= self.headings <= 180:
+            problems.append("headings must be in [4, 180]")
+        if not self.stall_window > 0:
+            problems.append("stall_window must be > 0")
+        if not 0 < self.stall_progress < 1:
+            problems.append("stall_progress must be in (0, 1)")
+        if not self.boost_time > 0:
+            problems.append("boost_time must be > 0")
+        if problems:
+            raise ValueError("; ".join(problems))
+
+    def replace(self, **changes: Any) -> "GuardParams":
         return replace(self, **changes)
 
 
@@ -94,6 +160,7 @@ class StepConfig:
     params: NFParams
     limits: MotionLimits = field(default_factory=MotionLimits)
     dt: float = 0.01
+    guard: GuardParams = field(default_factory=GuardParams)
     neighbour_skin: float | None = None  # Verlet skin (length); None: 0.25 * R_s
 
     def replace(self, **changes: Any) -> "StepConfig":

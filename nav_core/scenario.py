@@ -24,6 +24,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from .engine import ScheduledChange, Simulation
 from .params import MotionLimits, NFParams, StepConfig
+from .aircraft_types import AIRCRAFT_TYPES
+from .params import GuardParams
 from .state import Mode, Profile, World, empty_world, make_rows
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -59,13 +61,33 @@ class ControllerSpec(Strict):
     eps_omega: Positive = 0.1
     k_phi: Positive = 2.0
     separation_buffer: NonNegative = 0.0   # length added to r_i + r_j in the field only
+    # the envelope controller (aircraft profile) and the liveness rules; see nav_core.params.GuardParams
+    law: Literal["envelope", "paper"] = "envelope"
+    lookahead: Positive | None = None      # s; None: from the envelope (90 deg turn + reaction, >= 120 s)
+    margin: Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] = 0.15   # fraction of r_i + r_j
+    reaction_time: NonNegative = 10.0      # s
+    headings: Annotated[int, Field(ge=4, le=180)] = 24
+    stall_window: Positive | None = None   # s; None: 120 s (atc), 5 s (unitless)
+    stall_progress: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.2
+    boost_time: Positive | None = None     # s; None: 1.5 x stall_window
+
+
+Unlimited = Literal["unlimited"]
 
 
 class LimitsSpec(Strict):
+    """The flight envelope.  ``None`` takes the default of the scenario's units: for ``atc`` an
+    airliner's (1 kt/s up, 1.5 kt/s down, bank 25 deg, at most 3 deg/s, roll-in 5 s); for
+    ``unitless`` the paper's (4 rad/s, no acceleration or bank limit).  ``unlimited`` switches a
+    rate limit off."""
+
     speed_min: NonNegative | None = None     # aircraft profile (display speed units)
     speed_max: Positive | None = None
-    turn_rate_max: Positive = 229.18         # deg/s (4 rad/s, the paper-like default)
-    acceleration_max: Positive | None = None  # aircraft profile: speed units per second (kt/s for atc)
+    turn_rate_max: Positive | None = None    # deg/s
+    acceleration_max: Positive | Unlimited | None = None   # speed units per second (kt/s for atc)
+    deceleration_max: Positive | Unlimited | None = None
+    bank_angle_max: Annotated[float, Field(gt=0, lt=80, allow_inf_nan=False)] | Unlimited | None = None  # deg
+    roll_time: NonNegative | None = None     # s from wings level to the full turn rate
     speed_cap_factor: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 2.0
 
     @model_validator(mode="after")
@@ -94,6 +116,13 @@ class AircraftSpec(Strict):
     arrival_radius: Positive | None = None
     on_arrival: Literal["hold", "exit"] = "hold"
     profile: Literal["unicycle", "aircraft"] | None = None
+    # per-aircraft envelope (aircraft profile): a bundled type, and/or single values over it
+    type: str | None = None               # a key of nav_core.aircraft_types.AIRCRAFT_TYPES
+    speed_min: NonNegative | None = None
+    speed_max: Positive | None = None
+    acceleration_max: Positive | None = None
+    deceleration_max: Positive | None = None
+    bank_angle_max: Annotated[float, Field(gt=0, lt=80, allow_inf_nan=False)] | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> "AircraftSpec":
@@ -102,6 +131,8 @@ class AircraftSpec(Strict):
             raise ValueError("priority 0 needs a class-0 mode (emergency, faulty, obstacle, moving_obstacle)")
         if mode != "normal" and self.priority != 0:
             raise ValueError(f"mode {mode} is class 0: priority must be 0")
+        if self.type is not None and self.type not in AIRCRAFT_TYPES:
+            raise ValueError(f"type: unknown aircraft type {self.type!r} (known: {', '.join(AIRCRAFT_TYPES)})")
         if mode in ("normal", "emergency"):
             if self.target is None:
                 raise ValueError(f"target is required for mode {mode}")
@@ -318,17 +349,64 @@ def nf_params(scenario: Scenario) -> NFParams:
                     separation_buffer=c.separation_buffer)
 
 
+GRAVITY_M_S2 = 9.80665
+METRES_PER_NM = 1852.0
+ATC_DEFAULT_LIMITS = dict(turn_rate_max=3.0, acceleration_max=1.0, deceleration_max=1.5, bank_angle_max=25.0,
+                          roll_time=5.0)
+UNITLESS_DEFAULT_LIMITS = dict(turn_rate_max=229.18, acceleration_max="unlimited", deceleration_max="unlimited",
+                               bank_angle_max="unlimited", roll_time=0.0)
+
+
+def resolved_limits(scenario: Scenario) -> dict[str, Any]:
+    """The scenario's limits in display units with every default of its units filled in
+    (``unlimited`` stays as the string)."""
+    defaults = ATC_DEFAULT_LIMITS if scenario.units == "atc" else UNITLESS_DEFAULT_LIMITS
+    given = scenario.limits.model_dump()
+    return {key: (defaults[key] if given.get(key) is None and key in defaults else given.get(key)) for key in given}
+
+
 def motion_limits(scenario: Scenario) -> MotionLimits:
-    units, lim = Units(scenario.units), scenario.limits
-    return MotionLimits(speed_cap_factor=lim.speed_cap_factor, turn_rate_max=math.radians(lim.turn_rate_max),
-                        speed_min=None if lim.speed_min is None else float(units.speed_in(lim.speed_min)),
-                        speed_max=None if lim.speed_max is None else float(units.speed_in(lim.speed_max)),
-                        acceleration_max=None if lim.acceleration_max is None
-                        else float(units.speed_in(lim.acceleration_max)))
+    units, lim = Units(scenario.units), resolved_limits(scenario)
+
+    def rate(value: Any) -> float | None:
+        return None if value is None or value == "unlimited" else float(units.speed_in(value))
+
+    bank = lim["bank_angle_max"]
+    return MotionLimits(speed_cap_factor=lim["speed_cap_factor"], turn_rate_max=math.radians(lim["turn_rate_max"]),
+                        speed_min=None if lim["speed_min"] is None else float(units.speed_in(lim["speed_min"])),
+                        speed_max=None if lim["speed_max"] is None else float(units.speed_in(lim["speed_max"])),
+                        acceleration_max=rate(lim["acceleration_max"]), deceleration_max=rate(lim["deceleration_max"]),
+                        bank_angle_max=None if bank == "unlimited" else math.radians(bank),
+                        gravity=GRAVITY_M_S2 / METRES_PER_NM if scenario.units == "atc" else None,
+                        roll_time=float(lim["roll_time"]))
+
+
+def guard_params(scenario: Scenario) -> GuardParams:
+    c = scenario.controller
+    window = c.stall_window if c.stall_window is not None else (120.0 if scenario.units == "atc" else 5.0)
+    return GuardParams(law=c.law, lookahead=c.lookahead, margin=c.margin, reaction_time=c.reaction_time,
+                       headings=c.headings, stall_window=window, stall_progress=c.stall_progress,
+                       boost_time=c.boost_time if c.boost_time is not None else 1.5 * window)
 
 
 def step_config(scenario: Scenario) -> StepConfig:
-    return StepConfig(params=nf_params(scenario), limits=motion_limits(scenario), dt=scenario.dt)
+    return StepConfig(params=nf_params(scenario), limits=motion_limits(scenario), dt=scenario.dt,
+                      guard=guard_params(scenario))
+
+
+def aircraft_envelope(aircraft: AircraftSpec) -> dict[str, float | None]:
+    """One aircraft's own envelope in display units (its type, then its single values over it);
+    None where the scenario's limits apply."""
+    kind = AIRCRAFT_TYPES.get(aircraft.type) if aircraft.type else None
+
+    def pick(own: float | None, typed: float | None) -> float | None:
+        return own if own is not None else typed
+
+    return dict(speed_min=pick(aircraft.speed_min, kind.speed_min if kind else None),
+                speed_max=pick(aircraft.speed_max, kind.speed_max if kind else None),
+                acceleration_max=pick(aircraft.acceleration_max, kind.acceleration if kind else None),
+                deceleration_max=pick(aircraft.deceleration_max, kind.deceleration if kind else None),
+                bank_angle_max=pick(aircraft.bank_angle_max, kind.bank if kind else None))
 
 
 def aircraft_rows(scenario: Scenario, aircraft: list[AircraftSpec], spawn_time: float = 0.0) -> World:
@@ -355,13 +433,20 @@ def aircraft_rows(scenario: Scenario, aircraft: list[AircraftSpec], spawn_time: 
     profile = [Profile.AIRCRAFT if (a.profile or scenario.profile) == "aircraft" else Profile.UNICYCLE for a in aircraft]
     speed = units.speed_in([a.speed for a in aircraft])
     initial = np.where(np.array(modes) == Mode.OBSTACLE, 0.0, speed)
+    own = [aircraft_envelope(a) for a in aircraft]
+
+    def column(key: str, convert) -> np.ndarray:
+        return np.array([np.nan if e[key] is None else float(convert(e[key])) for e in own])
     return make_rows(
         n, callsign=[a.callsign for a in aircraft], position=position,
         heading=heading, radius=[a.radius for a in aircraft],
         priority=[a.priority for a in aircraft], mode=modes, target=target, target_heading=target_heading,
         desired_speed=np.maximum(speed, 1e-12), speed=initial,
         arrival_radius=[a.arrival_radius or default_arrival_radius(scenario, a) for a in aircraft],
-        profile=profile, exit_on_arrival=[a.on_arrival == "exit" for a in aircraft], spawn_time=spawn_time)
+        profile=profile, exit_on_arrival=[a.on_arrival == "exit" for a in aircraft], spawn_time=spawn_time,
+        envelope_speed_min=column("speed_min", units.speed_in), envelope_speed_max=column("speed_max", units.speed_in),
+        envelope_accel=column("acceleration_max", units.speed_in),
+        envelope_decel=column("deceleration_max", units.speed_in), envelope_bank=column("bank_angle_max", math.radians))
 
 
 def build_simulation(scenario: Scenario) -> Simulation:

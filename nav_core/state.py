@@ -72,6 +72,23 @@ class World:
     max_speed_demand: np.ndarray  # (N,) largest |u_law| / u_d seen
     min_clearance: np.ndarray   # (N,) min over sensed pairs of |q_i - q_j| - r_i - r_j
     max_deviation: np.ndarray   # (N,) max distance from the straight start-target segment
+    # per-aircraft flight envelope (aircraft profile); NaN = the scenario's MotionLimits
+    envelope_speed_min: np.ndarray   # (N,) length/s
+    envelope_speed_max: np.ndarray   # (N,) length/s
+    envelope_accel: np.ndarray       # (N,) length/s^2, speed increase
+    envelope_decel: np.ndarray       # (N,) length/s^2, speed decrease
+    envelope_bank: np.ndarray        # (N,) rad, bank angle limit
+    # flight statistics (metrics): flown path, time and steps flown under control, steps at a bound
+    path_length: np.ndarray     # (N,) length actually flown since spawn
+    flown_time: np.ndarray      # (N,) s flown as a controlled, active aircraft
+    controlled_steps: np.ndarray  # (N,) steps flown as a controlled, active aircraft
+    at_bound_steps: np.ndarray  # (N,) of those, steps with the speed at a band end or a rate limit binding
+    # liveness: progress reference for stall detection, temporary right of way of a stalled aircraft
+    progress_ref_distance: np.ndarray  # (N,) distance to the fix at the start of the stall window
+    progress_ref_time: np.ndarray      # (N,) when that window started
+    stall_count: np.ndarray     # (N,) how many times the aircraft was found stalled
+    boost_until: np.ndarray     # (N,) s; while time < boost_until the aircraft has temporary right of way
+    boost_level: np.ndarray     # (N,) in (0, 1): effective class = priority - boost_level while boosted
     time: float = 0.0
     step_index: int = 0
 
@@ -95,6 +112,10 @@ class World:
 
 
 ARRAY_FIELDS = tuple(f.name for f in fields(World) if f.name not in ("time", "step_index"))
+FLOAT_EXTRA_FIELDS = ("envelope_speed_min", "envelope_speed_max", "envelope_accel", "envelope_decel", "envelope_bank",
+                      "path_length", "flown_time", "progress_ref_distance", "progress_ref_time", "boost_until",
+                      "boost_level")
+INT_EXTRA_FIELDS = ("controlled_steps", "at_bound_steps", "stall_count")
 
 
 def empty_world() -> World:
@@ -106,12 +127,14 @@ def empty_world() -> World:
                  exit_on_arrival=z(0, dtype=bool), start_position=z((0, 2)), spawn_time=z(0),
                  arrival_time=z(0), phi=z(0), limited_steps=z(0, dtype=np.int64),
                  speed_capped_steps=z(0, dtype=np.int64), turn_capped_steps=z(0, dtype=np.int64),
-                 max_speed_demand=z(0), min_clearance=z(0), max_deviation=z(0))
+                 max_speed_demand=z(0), min_clearance=z(0), max_deviation=z(0),
+                 **{name: z(0) for name in FLOAT_EXTRA_FIELDS}, **{name: z(0, dtype=np.int64) for name in INT_EXTRA_FIELDS})
 
 
 def make_rows(n: int, *, callsign, position, heading, radius, priority, mode, target, desired_speed,
               arrival_radius, target_heading=None, speed=None, turn_rate=None, profile=Profile.UNICYCLE,
-              exit_on_arrival=False, spawn_time: float = 0.0) -> World:
+              exit_on_arrival=False, spawn_time: float = 0.0, envelope_speed_min=None, envelope_speed_max=None,
+              envelope_accel=None, envelope_decel=None, envelope_bank=None) -> World:
     """A World of n new rows; scalars broadcast.  The caller validates the values."""
 
     def arr(value, dtype=float, shape=(n,)):
@@ -130,7 +153,15 @@ def make_rows(n: int, *, callsign, position, heading, radius, priority, mode, ta
         start_position=position.copy(), spawn_time=arr(spawn_time), arrival_time=arr(np.nan),
         phi=arr(np.nan), limited_steps=arr(0, np.int64), speed_capped_steps=arr(0, np.int64),
         turn_capped_steps=arr(0, np.int64), max_speed_demand=arr(0.0), min_clearance=arr(np.inf),
-        max_deviation=arr(0.0))
+        max_deviation=arr(0.0),
+        envelope_speed_min=arr(np.nan if envelope_speed_min is None else envelope_speed_min),
+        envelope_speed_max=arr(np.nan if envelope_speed_max is None else envelope_speed_max),
+        envelope_accel=arr(np.nan if envelope_accel is None else envelope_accel),
+        envelope_decel=arr(np.nan if envelope_decel is None else envelope_decel),
+        envelope_bank=arr(np.nan if envelope_bank is None else envelope_bank),
+        path_length=arr(0.0), flown_time=arr(0.0), controlled_steps=arr(0, np.int64), at_bound_steps=arr(0, np.int64),
+        progress_ref_distance=arr(np.nan), progress_ref_time=arr(spawn_time), stall_count=arr(0, np.int64),
+        boost_until=arr(np.nan), boost_level=arr(0.0))
 
 
 def concat(world: World, rows: World) -> World:
@@ -142,6 +173,13 @@ def concat(world: World, rows: World) -> World:
 def in_world(world: World) -> np.ndarray:
     """Rows that are present in the sector: active or holding."""
     return world.status <= Status.HOLDING
+
+
+def effective_priority(world: World) -> np.ndarray:
+    """c_i as the threat sets use it: the class, less the temporary boost of a stalled aircraft
+    (so a boosted aircraft ranks just ahead of its own class and behind the class below)."""
+    boosted = world.boost_until > world.time
+    return world.priority - np.where(boosted, world.boost_level, 0.0)
 
 
 def controlled(world: World) -> np.ndarray:
