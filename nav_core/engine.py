@@ -29,15 +29,21 @@ from typing import Any, Callable
 import numpy as np
 
 from . import control
+from .encounters import EncounterTable, encounter_kind
 from .field import field_kernel_xy, field_rate
 from .neighbours import DirectedCandidates, NeighbourCache, PairList, directed_candidates, rows_and_slots
+from .envelope import execute, lookahead_time, row_envelope
 from .params import StepConfig
+from .resolution import RIGHT_PASS_BIAS, predicted_offsets, resolve
 from .state import (MODE_NAMES, Mode, Profile, Status, World, concat, controlled, in_world,
                     resolve_class)
 
 
 
 PAIR_KEY = np.int64(1) << 32   # LoS pair (i, j), i < j, is remembered as i * PAIR_KEY + j
+# Speed-change-rate histogram |du/dt| (internal length/s^2): 40 log bins per decade over [1e-9, 1e6];
+# bin 0 holds rates below 1e-9 (no change), the last bin rates above 1e6.
+SPEED_CHANGE_EDGES = np.logspace(-9.0, 6.0, 15 * 40 + 1)
 
 
 @dataclass
@@ -68,7 +74,10 @@ def time_bound(desired_speed: np.ndarray, eps: float) -> np.ndarray:
 
 @dataclass
 class NFInputs:
-    """The law's quantities for the controlled rows of one step (all (M,) or (M,2))."""
+    """The law's quantities for the controlled rows of one step (all (M,) or (M,2)).
+
+    For the envelope law, u_law / w_law are the commanded speed and turn rate, phi_nh the nominal
+    heading from the field, P and phi_dot_others are not used (0), and demand is u_command / u_d."""
 
     phi: np.ndarray
     grad: np.ndarray
@@ -83,6 +92,9 @@ class NFInputs:
     speed_bound: np.ndarray
     turn_bound: np.ndarray
     demand: np.ndarray
+    at_speed_bound: np.ndarray    # the applied speed sits at an end of the band
+    command_heading: np.ndarray   # envelope law: psi_c (NaN for the paper's law)
+    conflict: np.ndarray          # envelope law: the nominal command was predicted to lose separation
 
 
 BLOCK_ROWS = 4096   # rows per block of the field evaluation: keeps a block's pair arrays in cache
@@ -92,7 +104,7 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
               delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
               sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
               dist2: np.ndarray | None = None, counts: np.ndarray | None = None) -> NFInputs:
-    """u_i and w_i of the controlled rows (spec "Control"), with the motion limits applied.
+    """u_i and w_i of the controlled rows, by the configured law, with the envelope applied.
 
     rows: world rows of the controlled agents; owner_row: per pair, the owner's index into rows
     (pairs sorted by owner); delta = (dx, dy) = q_i - q_j and radius_sum = r_i + r_j per pair
@@ -107,6 +119,7 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
         dist2 = dx * dx + dy * dy
     if counts is None:
         counts = np.bincount(owner_row, minlength=rows.size)
+    block = _envelope_block if config.guard.law == "envelope" else _paper_block
     bounds = np.searchsorted(owner_row, np.arange(0, rows.size + BLOCK_ROWS, BLOCK_ROWS).clip(max=rows.size))
     parts = []
     for b in range(len(bounds) - 1):
@@ -117,21 +130,43 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
         block_counts = counts[r0:r1]
         width = int(block_counts.max()) if p1 > p0 else 0
         block_pairs = PairList(pairs.owner[p0:p1], pairs.other[p0:p1], pairs.slot[p0:p1], width)
-        parts.append(_nf_inputs_block(world, rows[r0:r1], owner_row[p0:p1] - r0, block_pairs,
-                                      (dx[p0:p1], dy[p0:p1]), radius_sum[p0:p1], J[r0:r1], sensed_velocity,
-                                      config, dist2[p0:p1], block_counts))
+        parts.append(block(world, rows[r0:r1], owner_row[p0:p1] - r0, block_pairs, (dx[p0:p1], dy[p0:p1]),
+                           radius_sum[p0:p1], J[r0:r1], sensed_velocity, config, dist2[p0:p1], block_counts))
     if len(parts) == 1:
         return parts[0]
     return NFInputs(**{name: np.concatenate([getattr(part, name) for part in parts], axis=0)
                        for name in NFInputs.__dataclass_fields__})
 
 
-def _nf_inputs_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
-              delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
-              sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
-              dist2: np.ndarray | None = None, counts: np.ndarray | None = None) -> NFInputs:
-    """nf_inputs for one block of rows (all pair arrays already sliced to the block)."""
-    params, limits = config.params, config.limits
+def _parked(world: World, rows: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """An arrived agent holding at its target with no close threat is parked: the law's demand
+    there (|u| ~ eps u_d R_w^2 / (2 d) as P_i -> 0) is a discrete-time artefact that would make it
+    chatter around the fix.  A threat in range wakes it up again."""
+    return (world.status[rows] == Status.HOLDING) & (counts == 0)
+
+
+def guidance_radius(params, guard, radius_sum: np.ndarray) -> float:
+    """The shaping radius of the envelope law's field: the paper's formulas with R_s replaced by the
+    guidance radius (default 2 x the largest r_i + r_j in range, never above R_s), so that only a
+    predicted miss closer than it shapes the nominal heading; sensing (the threat set) stays R_s."""
+    if guard.guidance_radius is not None:
+        return min(guard.guidance_radius, params.sensing_radius)
+    largest = float(radius_sum.max(initial=0.0)) + params.separation_buffer
+    return min(params.sensing_radius, max(2.0 * largest, 1e-9)) if largest > 0 else params.sensing_radius
+
+
+def guidance_params(params, guard, radius_sum: np.ndarray):
+    """NFParams of the guidance field (see guidance_radius)."""
+    radius = guidance_radius(params, guard, radius_sum)
+    return params if radius == params.sensing_radius else params.replace(sensing_radius=radius)
+
+
+def _paper_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
+                 delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
+                 sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
+                 dist2: np.ndarray, counts: np.ndarray) -> NFInputs:
+    """The paper's law (spec "Control") for one block of rows, then the envelope."""
+    params = config.params
     position, heading = world.position, world.heading
     q, target = position[rows], world.target[rows]
     qx, qy = np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1])
@@ -150,19 +185,10 @@ def _nf_inputs_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pair
     u_law = control.speed_law(P, phi_dot_others, U, params.eps)
 
     forward_only = world.profile[rows] == Profile.AIRCRAFT
-    cap = limits.speed_cap_factor * desired
-    low = np.where(forward_only, limits.speed_min if limits.speed_min is not None else 0.5 * desired, -cap)
-    high = np.where(forward_only, limits.speed_max if limits.speed_max is not None else cap, cap)
-    u = np.clip(u_law, low, high)
-    if limits.acceleration_max is not None:              # aircraft: speed changes at a bounded rate
-        previous = world.speed[rows]
-        step = limits.acceleration_max * config.dt
-        u = np.where(forward_only, np.clip(u, previous - step, previous + step), u)
-    speed_bound = np.abs(u - u_law) > 1e-12 * np.maximum(desired, 1e-300)
-    # An arrived agent holding at its target with no close threat is parked: the law's demand there
-    # (|u| ~ eps u_d R_w^2 / (2 d) as P_i -> 0) is a discrete-time artefact that would make it
-    # chatter around the fix.  A threat in range wakes it up again.
-    parked = (world.status[rows] == Status.HOLDING) & (counts == 0)
+    env = row_envelope(world, rows, config.limits)
+    # speed first (the turn-rate limit depends on it): executed with w = 0, the turn comes below
+    u = execute(u_law, np.zeros_like(u_law), world.speed[rows], world.turn_rate[rows], env, config.dt).u
+    parked = _parked(world, rows, counts)
     u = np.where(parked, 0.0, u)
     with np.errstate(invalid="ignore"):
         demand = np.where(np.isfinite(u_law), np.abs(u_law), np.inf) / desired
@@ -174,13 +200,84 @@ def _nf_inputs_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pair
     phi_nh = control.nonholonomic_heading(grad, q, target, world.target_heading[rows], forward_only)
     phi_nh_dot = control.heading_rate(grad, grad_dot)
     w_law = control.turn_law(heading[rows], phi_nh, phi_nh_dot, params.k_phi, params.eps_omega)
-    w = np.clip(w_law, -limits.turn_rate_max, limits.turn_rate_max)
-    turn_bound = np.abs(w - w_law) > 1e-12
-
-    w = np.where(parked, 0.0, w)
+    applied = execute(u_law, w_law, world.speed[rows], world.turn_rate[rows], env, config.dt)
+    w = np.where(parked, 0.0, applied.w)
+    nan = np.full(rows.shape, np.nan)
     return NFInputs(phi=field.phi, grad=grad, P=P, phi_dot_others=phi_dot_others, u_law=u_law, u=u,
-                    phi_nh=phi_nh, phi_nh_dot=phi_nh_dot, w_law=w_law, w=w, speed_bound=speed_bound & ~parked,
-                    turn_bound=turn_bound & ~parked, demand=np.where(parked, 0.0, demand))
+                    phi_nh=phi_nh, phi_nh_dot=phi_nh_dot, w_law=w_law, w=w,
+                    speed_bound=applied.speed_bound & ~parked, turn_bound=applied.turn_bound & ~parked,
+                    demand=np.where(parked, 0.0, demand), at_speed_bound=applied.at_speed_bound & ~parked,
+                    command_heading=nan, conflict=np.zeros(rows.shape, dtype=bool))
+
+
+def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
+                    delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
+                    sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
+                    dist2: np.ndarray, counts: np.ndarray) -> NFInputs:
+    """The envelope law for one block of rows.
+
+    1. Guidance: the paper's Phi_i on predicted relative geometry (each close threat where it will
+       be nearest within the look-ahead, delta*_ij); nominal heading = the descent direction of
+       Phi_i, nominal speed = U_i (u_di, slowing inside d_i) within the band.
+    2. Safety filter (nav_core.resolution): the flyable (heading, speed) nearest the nominal whose
+       predicted nearest approach keeps separation from every close threat.
+    3. Execution within the envelope: heading error -> turn rate (bank-limited, roll-rate-limited),
+       speed toward the commanded one at the acceleration limits.
+    """
+    params, guard, dt = config.params, config.guard, config.dt
+    heading = world.heading[rows]
+    q, target = world.position[rows], world.target[rows]
+    qx, qy = np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1])
+    dx, dy = delta
+    env = row_envelope(world, rows, config.limits)
+    speed = world.speed[rows]
+    turn_rate_max = env.turn_rate_max(np.maximum(np.abs(speed), 1e-12))
+    desired = world.desired_speed[rows]
+    horizon = lookahead_time(desired, turn_rate_max, params.sensing_radius, guard.reaction_time, guard.lookahead)
+
+    # --- 1. guidance: Phi_i on predicted geometry ------------------------------------------------------
+    vjx, vjy = sensed_velocity[0].take(pairs.other), sensed_velocity[1].take(pairs.other)
+    vix, viy = speed * J[:, 0], speed * J[:, 1]
+    rvx, rvy = vix.take(owner_row) - vjx, viy.take(owner_row) - vjy        # v_i - v_j
+    pdx, pdy, pdist2 = predicted_offsets(dx, dy, rvx, rvy, horizon.take(owner_row),
+                                         guidance_radius(params, guard, radius_sum), RIGHT_PASS_BIAS * radius_sum)
+    guidance = guidance_params(params, guard, radius_sum)
+    field = field_kernel_xy(qx, qy, np.ascontiguousarray(target[:, 0]), np.ascontiguousarray(target[:, 1]),
+                            world.radius[rows], owner_row, pairs.slot, pairs.width, pdx, pdy, radius_sum, guidance,
+                            dist2=pdist2, counts=counts)
+    grad = field.grad
+    nominal_heading = np.arctan2(-grad[:, 1], -grad[:, 0])                  # descent direction of Phi_i
+    distance = np.hypot(qx - target[:, 0], qy - target[:, 1])
+    U = control.reference_speed(distance, desired, world.arrival_radius[rows])   # U_i
+    holding = world.status[rows] == Status.HOLDING
+    nominal_speed = np.clip(np.where(holding, 0.0, U), np.maximum(env.speed_min, 0.0), env.speed_max)
+    no_gradient = ~(grad[:, 0] ** 2 + grad[:, 1] ** 2 > 0.0)
+    nominal_heading = np.where(no_gradient, heading, nominal_heading)
+
+    # --- 2. safety filter ------------------------------------------------------------------------------
+    previous = world.command_heading[rows]
+    previous = np.where(np.isnan(previous), heading, previous)
+    plan = resolve(heading, speed, turn_rate_max, q, nominal_heading, nominal_speed, previous, env, horizon,
+                   owner_row, dx, dy, vjx, vjy, radius_sum, guard.margin, guard.headings,
+                   params.workspace_radius, world.radius[rows])
+
+    # --- 3. execution: heading error -> turn rate, speed toward the command ---------------------------
+    # the heading error left once the present turn rate is rolled out (w roll_time / 2 of it)
+    error = control.wrap_angle(plan.heading - heading - world.turn_rate[rows] * (0.5 * env.roll_time))
+    gain = min(params.k_phi, 0.8 / dt)
+    w_command = gain * error
+    u_command = plan.speed
+    applied = execute(u_command, w_command, speed, world.turn_rate[rows], env, dt)
+    parked = _parked(world, rows, counts) & ~env.forward_only
+    u = np.where(parked, 0.0, applied.u)
+    w = np.where(parked, 0.0, applied.w)
+    zeros = np.zeros(rows.shape)
+    return NFInputs(phi=field.phi, grad=grad, P=zeros, phi_dot_others=zeros, u_law=u_command, u=u,
+                    phi_nh=nominal_heading, phi_nh_dot=zeros, w_law=w_command, w=w,
+                    speed_bound=applied.speed_bound & ~parked, turn_bound=applied.turn_bound & ~parked,
+                    demand=np.where(parked, 0.0, np.abs(u_command) / desired),
+                    at_speed_bound=applied.at_speed_bound & ~parked, command_heading=plan.heading,
+                    conflict=plan.conflict)
 
 
 @dataclass
@@ -196,6 +293,13 @@ class Simulation:
     boundary_violations: int = 0
     max_events: int = 200_000                      # the log keeps the newest; counters keep totals
     min_clearance_controlled: float = float("inf")
+    encounters: EncounterTable = field(default_factory=EncounterTable)   # LoS spells merged per pair
+    # |du/dt| of every controlled aircraft-step, counts per bin of SPEED_CHANGE_EDGES (internal units)
+    speed_change_counts: np.ndarray = field(
+        default_factory=lambda: np.zeros(SPEED_CHANGE_EDGES.size + 1, dtype=np.int64))
+    speed_change_max: float = 0.0                 # largest |du/dt| seen, length/s^2
+    arrival_distance: np.ndarray | None = None    # per row: distance to the fix when it arrived (NaN before)
+    arrival_path_length: np.ndarray | None = None  # per row: path flown when it arrived (NaN before)
     boundary_flags: np.ndarray | None = None
     last_limited: np.ndarray | None = None
     last_threat_pairs: Any = None
@@ -217,7 +321,8 @@ class Simulation:
     # ------------------------------------------------------------------ bookkeeping
     def _resize_flags(self) -> None:
         n = self.world.size
-        for name, fill in (("boundary_flags", False), ("last_limited", False), ("last_limit_event", np.nan)):
+        for name, fill in (("boundary_flags", False), ("last_limited", False), ("last_limit_event", np.nan),
+                           ("arrival_distance", np.nan), ("arrival_path_length", np.nan)):
             old = getattr(self, name)
             new = np.full(n, fill, dtype=bool if fill is False else float)
             if old is not None:
@@ -324,7 +429,7 @@ class Simulation:
         saved: dict[str, Any] = {}
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, (World, np.ndarray)):
+            if isinstance(value, (World, np.ndarray, EncounterTable)):
                 value = value.copy()
             elif isinstance(value, (list, set, dict)):
                 value = copy.copy(value)
@@ -384,6 +489,7 @@ class Simulation:
         u_new = world.speed.copy()
         w_new = world.turn_rate.copy()
         limited = np.zeros(world.size, dtype=bool)
+        at_speed_bound = np.zeros(world.size, dtype=bool)
 
         if rows.size:
             law = nf_inputs(world, rows, owner_row, pairs, (dx_u.take(pair) * sign, dy_u.take(pair) * sign),
@@ -395,7 +501,10 @@ class Simulation:
             world.turn_capped_steps[rows] += law.turn_bound
             world.limited_steps[rows] += law.speed_bound | law.turn_bound
             limited[rows] = law.speed_bound | law.turn_bound
+            at_speed_bound[rows] = law.at_speed_bound
             world.max_speed_demand[rows] = np.maximum(world.max_speed_demand[rows], law.demand)
+            world.command_heading[rows] = law.command_heading
+            world.conflict_steps[rows] += law.conflict
 
         self._uncontrolled_inputs(present, u_new, w_new)
         moving = present & ~((world.status == Status.HOLDING) & (world.mode != Mode.NORMAL))
@@ -408,7 +517,7 @@ class Simulation:
         world.time += dt
         world.step_index += 1
 
-        self._record_motion(position_before, speed_before, limited, is_controlled & (world.status == Status.ACTIVE))
+        self._record_motion(position_before, speed_before, at_speed_bound, is_controlled & (world.status == Status.ACTIVE))
         sensed = np.flatnonzero(close)
         max_move = float(np.max(np.abs(np.where(moving, u_new, 0.0)), initial=0.0)) * dt
         self._detect_events(ci.take(sensed), cj.take(sensed), dist2_u.take(sensed), max_move, is_controlled, limited)
@@ -480,6 +589,12 @@ class Simulation:
         world.flown_time += np.where(flying, self.config.dt, 0.0)
         world.controlled_steps += flying
         world.at_bound_steps += flying & at_bound
+        rows = np.flatnonzero(flying)
+        if rows.size:
+            rate = np.abs(world.speed.take(rows) - speed_before.take(rows)) / self.config.dt   # |du/dt|
+            bins = np.searchsorted(SPEED_CHANGE_EDGES, rate, side="right")
+            self.speed_change_counts += np.bincount(bins, minlength=self.speed_change_counts.size)
+            self.speed_change_max = max(self.speed_change_max, float(np.nanmax(rate)))
 
     def _detect_events(self, ci: np.ndarray, cj: np.ndarray, dist2_before: np.ndarray, max_move: float,
                        is_controlled: np.ndarray, limited: np.ndarray) -> None:
@@ -507,17 +622,26 @@ class Simulation:
         with_controlled = is_controlled.take(ni) | is_controlled.take(nj)
         in_los = np.flatnonzero(clearance_after < 0.0)
         keys = ni.take(in_los).astype(np.int64) * PAIR_KEY + nj.take(in_los)
-        onsets = in_los[~np.isin(keys, self.los_keys)]
+        is_onset = ~np.isin(keys, self.los_keys)
+        onsets = in_los[is_onset]
         self.los_keys = np.sort(keys)
+        # encounters: every pair in LoS deepens its encounter; an onset continues one or starts one
+        los_i, los_j = ni.take(in_los), nj.take(in_los)
+        encounter, new_encounter = self.encounters.update(
+            t, keys, -clearance_after.take(in_los), is_onset,
+            encounter_kind(is_controlled.take(los_i), is_controlled.take(los_j)))
         if onsets.size:
             ctrl = with_controlled[onsets]
             self.los_events_controlled += int(ctrl.sum())
             self.los_events_uncontrolled += int(onsets.size - ctrl.sum())
             callsign = world.callsign
             self.log_many("loss_of_separation", [
-                {"pair": [a, b], "distance": d, "separation": r, "controlled": c}
-                for a, b, d, r, c in zip(callsign[ni[onsets]].tolist(), callsign[nj[onsets]].tolist(),
-                                         distance[onsets].tolist(), near_sum[onsets].tolist(), ctrl.tolist())])
+                {"pair": [a, b], "distance": d, "separation": r, "controlled": c, "intrusion": r - d,
+                 "encounter": e, "new_encounter": fresh, "encounter_intrusion": deepest}
+                for a, b, d, r, c, e, fresh, deepest in zip(
+                    callsign[ni[onsets]].tolist(), callsign[nj[onsets]].tolist(), distance[onsets].tolist(),
+                    near_sum[onsets].tolist(), ctrl.tolist(), encounter.tolist(), new_encounter.tolist(),
+                    self.encounters.depth.take(encounter).tolist())])
 
         # --- deviation from the straight start-target segment (component arrays, all rows; rows
         # not in the world do not move, so their maximum cannot change) ---------------------------
@@ -546,6 +670,8 @@ class Simulation:
         flying = (world.status == Status.ACTIVE) & ((world.mode == Mode.NORMAL) | (world.mode == Mode.EMERGENCY))
         distance_to_go = np.hypot(px - world.target[:, 0], py - world.target[:, 1])
         arrived = np.flatnonzero(flying & (distance_to_go <= world.arrival_radius))
+        self.arrival_distance[arrived] = distance_to_go[arrived]
+        self.arrival_path_length[arrived] = world.path_length[arrived]
         bound = self.bound
         for index in arrived:
             elapsed = t - float(world.spawn_time[index])
@@ -572,7 +698,7 @@ class Simulation:
             due = np.flatnonzero(starting & ~(t - last < self.limit_event_interval))
             demand = world.max_speed_demand[due]
             self.log_many("limit_binding", [
-                {"callsign": callsign, "limited_steps": steps, "speed_demand": value if np.isfinite(value) else None}
+                {"callsign": callsign, "limited_steps": steps, "speed_demand": value if np.isfinite(value) else "inf"}
                 for callsign, steps, value in zip(world.callsign[due].tolist(), world.limited_steps[due].tolist(),
                                                   demand.tolist())])
             last[due] = t

@@ -114,6 +114,9 @@ class GuardParams:
     margin         fraction of r_i + r_j added to the separation the filter keeps
     reaction_time  s; the delay assumed before a commanded manoeuvre starts to bite
     headings       number of candidate headings the filter weighs (spread over +-180 deg)
+    guidance_radius the shaping radius of the field that gives the nominal heading (the paper's
+                   formulas with R_s -> this, on predicted geometry); None: 2 x the largest r_i + r_j
+                   in range, at most R_s.  Sensing (who is in the threat set) stays R_s
     stall_window   s over which progress toward the fix is measured for stall detection
     stall_progress a controlled aircraft that closed less than this fraction of u_d * window is stalled
     boost_time     s a stalled aircraft keeps its temporary right of way
@@ -124,6 +127,7 @@ class GuardParams:
     margin: float = 0.15
     reaction_time: float = 10.0
     headings: int = 24
+    guidance_radius: float | None = None
     stall_window: float = 120.0
     stall_progress: float = 0.2
     boost_time: float = 180.0
@@ -140,6 +144,8 @@ class GuardParams:
             problems.append("reaction_time must be >= 0")
         if not 4 <= self.headings <= 180:
             problems.append("headings must be in [4, 180]")
+        if self.guidance_radius is not None and not self.guidance_radius > 0:
+            problems.append("guidance_radius must be > 0")
         if not self.stall_window > 0:
             problems.append("stall_window must be > 0")
         if not 0 < self.stall_progress < 1:

@@ -89,6 +89,8 @@ class World:
     stall_count: np.ndarray     # (N,) how many times the aircraft was found stalled
     boost_until: np.ndarray     # (N,) s; while time < boost_until the aircraft has temporary right of way
     boost_level: np.ndarray     # (N,) in (0, 1): effective class = priority - boost_level while boosted
+    command_heading: np.ndarray  # (N,) the envelope law's last commanded heading (NaN: none yet)
+    conflict_steps: np.ndarray  # (N,) steps in which the nominal command was predicted to lose separation
     time: float = 0.0
     step_index: int = 0
 
@@ -114,8 +116,8 @@ class World:
 ARRAY_FIELDS = tuple(f.name for f in fields(World) if f.name not in ("time", "step_index"))
 FLOAT_EXTRA_FIELDS = ("envelope_speed_min", "envelope_speed_max", "envelope_accel", "envelope_decel", "envelope_bank",
                       "path_length", "flown_time", "progress_ref_distance", "progress_ref_time", "boost_until",
-                      "boost_level")
-INT_EXTRA_FIELDS = ("controlled_steps", "at_bound_steps", "stall_count")
+                      "boost_level", "command_heading")
+INT_EXTRA_FIELDS = ("controlled_steps", "at_bound_steps", "stall_count", "conflict_steps")
 
 
 def empty_world() -> World:
@@ -161,7 +163,7 @@ def make_rows(n: int, *, callsign, position, heading, radius, priority, mode, ta
         envelope_bank=arr(np.nan if envelope_bank is None else envelope_bank),
         path_length=arr(0.0), flown_time=arr(0.0), controlled_steps=arr(0, np.int64), at_bound_steps=arr(0, np.int64),
         progress_ref_distance=arr(np.nan), progress_ref_time=arr(spawn_time), stall_count=arr(0, np.int64),
-        boost_until=arr(np.nan), boost_level=arr(0.0))
+        boost_until=arr(np.nan), boost_level=arr(0.0), command_heading=arr(np.nan), conflict_steps=arr(0, np.int64))
 
 
 def concat(world: World, rows: World) -> World:

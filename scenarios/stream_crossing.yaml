@@ -9,7 +9,7 @@ sensing_range: 3
 dt: 0.01
 duration: 120
 profile: unicycle
-controller: {k: 4, coop_threshold: 0.3, coop_max: 0.05, eps: 0.004, eps_omega: 0.1, k_phi: 2}
+controller: {law: paper, k: 4, coop_threshold: 0.3, coop_max: 0.05, eps: 0.004, eps_omega: 0.1, k_phi: 2}
 limits: {speed_cap_factor: 2.0, turn_rate_max: 229.18}
 aircraft:
   - {callsign: A1, x: -12, y: -5.25, heading: 0, speed: 1, radius: 0.5, priority: 1, target: {x: 12, y: -5.25, heading: 0}, arrival_radius: 1, on_arrival: hold}

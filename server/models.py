@@ -121,6 +121,10 @@ class AircraftState(BaseModel):
     limited_steps: int
     in_los: bool
     max_deviation: float | None
+    path_length: float | None = Field(default=None, description="length flown since spawn")
+    progress: float | None = Field(default=None, description="mean closure rate toward the fix / desired speed "
+                                   "(1 = straight at u_d); null before any controlled flight")
+    stretch: float | None = Field(default=None, description="flown / direct length at arrival; null until arrived")
     threats: list[str] = Field(description="callsigns in its close threat set (those it yields to)")
     yielding: list[str] = Field(description="callsigns that have it in their close threat set (yield to it)")
 
@@ -142,14 +146,42 @@ class Counts(BaseModel):
 
 
 class Metrics(BaseModel):
-    los_controlled: int
-    los_uncontrolled: int
+    """The run's figures (nav_core.metrics.run_metrics).  Lengths in the scenario's length unit,
+    speed changes in ``speed_change_unit`` (kt/s for atc), times in s; null where undefined."""
+
+    los_controlled: int = Field(description="LoS onsets (entries into LoS) of pairs with a controlled aircraft")
+    los_uncontrolled: int = Field(description="LoS onsets of class-0-only pairs")
+    encounters_controlled: int | None = Field(default=None, description="LoS encounters with a controlled aircraft "
+                                              "(one pair's re-entries within 120 s are one encounter)")
+    encounters_controlled_controlled: int | None = Field(default=None, description="of those, both controlled")
+    encounters_controlled_class0: int | None = Field(default=None, description="of those, against class 0")
+    encounters_class0_only: int | None = Field(default=None, description="encounters between class-0 entities")
+    deepest_intrusion: float | None = Field(default=None, description="largest r_i + r_j - |q_i - q_j| of an "
+                                            "encounter with a controlled aircraft; null without LoS")
     min_clearance: float | None
     arrivals: int
     worst_arrival_ratio: float | None = Field(description="max arrival time / bound")
+    progress_median: float | None = Field(default=None, description="median closure rate toward the fix / u_d over "
+                                          "controlled aircraft that flew >= 60 s or arrived")
+    progress_mean: float | None = None
+    stretch_median: float | None = Field(default=None, description="flown / direct path, arrived aircraft")
+    stretch_p95: float | None = None
+    delay_median: float | None = Field(default=None, description="arrival time - direct length / u_d, s")
+    delay_max: float | None = None
+    speed_change_p50: float | None = Field(default=None, description="|du/dt| over controlled aircraft-steps")
+    speed_change_p99: float | None = None
+    speed_change_max: float | None = None
+    speed_change_unit: str | None = Field(default=None, description="kt/s (atc) or units/s^2 (unitless)")
+    at_bound_share: float | None = Field(default=None, description="steps at a speed or rate bound / steps flown")
     limited_steps_total: int
+    limited_aircraft: int | None = None
+    max_speed_demand: float | Literal["inf"] | None = Field(
+        default=None, description='largest |u_law| / u_d; the string "inf" when the law asked for unbounded speed')
     past_bound: int = Field(description="controlled aircraft flying past their time bound")
-    stuck: int = Field(description="controlled aircraft (nearly) stopped short of their target")
+    still_flying: int | None = Field(default=None, description="controlled aircraft active, not arrived")
+    stalled: int | None = Field(default=None, description="aircraft found stalled at least once")
+    stuck: int = Field(description="deprecated alias of still_flying")
+    boundary_violations: int | None = None
 
 
 class StepCost(BaseModel):

@@ -50,41 +50,79 @@ class ProgressBar:
 
 
 def _fmt(value: Any, spec: str = ".3g") -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+    """A table cell: numbers by ``spec``, an infinite value (or the JSON string "inf") as "inf",
+    undefined values (None, NaN) as "-"."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
+    if isinstance(value, float) and math.isinf(value):
+        return "inf" if value > 0 else "-inf"
     return format(value, spec) if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
 
 
-def print_summary(result: dict[str, Any], units: Units, stream: TextIO | None = None) -> None:
-    stream = stream if stream is not None else sys.stdout
-    rows = [
+def _pair(first: Any, second: Any, spec: str = ".3g") -> str:
+    return f"{_fmt(first, spec)}, {_fmt(second, spec)}"
+
+
+def _percent(share: float | None) -> str:
+    return "-" if share is None else f"{100.0 * share:.1f}"
+
+
+def summary_rows(result: dict[str, Any], units: Units) -> list[tuple[str, Any]]:
+    """The summary table's (name with unit, value) rows."""
+    length = units.length_name
+    rate_unit = result.get("speed_change_unit") or f"{units.speed_name}/s"
+    return [
         ("scenario", result["scenario"]),
         ("aircraft (controlled)", f"{result['aircraft_count']} ({result['controlled_count']})"),
-        ("LoS with a controlled aircraft", result["los_controlled"]),
-        ("LoS between class-0 only", result["los_uncontrolled"]),
-        (f"min clearance [{units.length_name}]", _fmt(result["min_clearance"], ".3f")),
+        ("LoS with a controlled aircraft [onsets]", result["los_controlled"]),
+        ("LoS between class-0 only [onsets]", result["los_uncontrolled"]),
+        ("LoS encounters: controlled-controlled, controlled-class 0",
+         f"{result['encounters_controlled_controlled']}, {result['encounters_controlled_class0']}"),
+        (f"deepest intrusion [{length}]", _fmt(result["deepest_intrusion"], ".3f")),
+        (f"min clearance [{length}]", _fmt(result["min_clearance"], ".3f")),
         ("arrivals", f"{result['arrivals']} / {result['controlled_count']} controlled"),
         ("worst arrival / bound", _fmt(result["worst_arrival_ratio"], ".3f")),
+        ("progress: median, mean [x u_d]", _pair(result["progress_median"], result["progress_mean"], ".3f")),
+        ("stretch flown/direct: median, p95", _pair(result["stretch_median"], result["stretch_p95"], ".3f")),
+        ("delay vs direct flight: median, max [s]", _pair(result["delay_median"], result["delay_max"], ".1f")),
+        (f"speed change |du/dt|: p50, p99 [{rate_unit}]",
+         _pair(result["speed_change_p50"], result["speed_change_p99"], ".3g")),
+        (f"speed change |du/dt|: max [{rate_unit}]", _fmt(result["speed_change_max"], ".3g")),
+        ("steps at a bound [%]", _percent(result["at_bound_share"])),
         ("limited steps (aircraft)", f"{result['limited_steps']} ({result['limited_aircraft']})"),
         ("max speed demand / u_d", _fmt(result["max_speed_demand"], ".3g")),
-        ("stuck (not arrived)", result["stuck"]),
+        ("still flying (not arrived)", result["still_flying"]),
+        ("stalled (found stalled at least once)", result["stalled"]),
         ("past their bound", result["past_bound"]),
+        ("boundary violations", result["boundary_violations"]),
         ("simulated time [s]", _fmt(result["time"], ".1f")),
         ("wall time [s]", _fmt(result.get("wall_time"), ".2f")),
         ("real-time factor", _fmt(result.get("real_time_factor"), ".1f")),
     ]
+
+
+AIRCRAFT_LINES = 60   # per-aircraft lines printed (the rest is in --json)
+
+
+def print_summary(result: dict[str, Any], units: Units, stream: TextIO | None = None) -> None:
+    """The run's figures as a two-column table, then one line per aircraft (the first 60)."""
+    stream = stream if stream is not None else sys.stdout
+    rows = summary_rows(result, units)
     width = max(len(name) for name, _ in rows)
     for name, value in rows:
         print(f"{name:<{width}}  {value}", file=stream)
     print(file=stream)
-    print(f"{'callsign':<10} {'class':>5} {'mode':<15} {'arrived':>8} {'t_arr':>8} {'bound':>8} "
-          f"{'min_clr':>8} {'limited':>8} {'max_dev':>8}", file=stream)
-    for a in result["aircraft"][:60]:
+    length = units.length_name
+    print(f"{'callsign':<10} {'class':>5} {'mode':<15} {'arrived':>8} {'t_arr[s]':>9} {'bound[s]':>9} "
+          f"{'min_clr[' + length + ']':>12} {'limited':>8} {'max_dev[' + length + ']':>12} "
+          f"{'flown[' + length + ']':>10} {'progress':>8} {'stretch':>8}", file=stream)
+    for a in result["aircraft"][:AIRCRAFT_LINES]:
         print(f"{a['callsign']:<10} {a['priority']:>5} {a['mode']:<15} {str(a['arrived']):>8} "
-              f"{_fmt(a['arrival_time'], '.1f'):>8} {_fmt(a['bound'], '.0f'):>8} {_fmt(a['min_clearance'], '.2f'):>8} "
-              f"{a['limited_steps']:>8} {a['max_deviation']:>8.2f}", file=stream)
-    if len(result["aircraft"]) > 60:
-        print(f"... and {len(result['aircraft']) - 60} more (see --json)", file=stream)
+              f"{_fmt(a['arrival_time'], '.1f'):>9} {_fmt(a['bound'], '.0f'):>9} {_fmt(a['min_clearance'], '.2f'):>12} "
+              f"{a['limited_steps']:>8} {a['max_deviation']:>12.2f} {_fmt(a['path_length'], '.1f'):>10} "
+              f"{_fmt(a['progress'], '.3f'):>8} {_fmt(a['stretch'], '.3f'):>8}", file=stream)
+    if len(result["aircraft"]) > AIRCRAFT_LINES:
+        print(f"... and {len(result['aircraft']) - AIRCRAFT_LINES} more (see --json)", file=stream)
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -137,7 +175,7 @@ def run_command(args: argparse.Namespace) -> int:
         if csv_file is not None:
             csv_file.close()
     wall = time.perf_counter() - start
-    result = summary(sim, wall_time=wall, scenario_name=scenario.name)
+    result = summary(sim, wall_time=wall, scenario_name=scenario.name, units=units)
     result["units"] = scenario.units
     print_summary(result, units)
     if args.json_out:

@@ -667,5 +667,7 @@ def aircraft_dict(snapshot: Snapshot, row: int, threats: list[str], yielding: li
         "bound": _number(snapshot.bound[row]), "time_left": _number(snapshot.time_left[row]),
         "limited_steps": int(snapshot.limited_steps[row]), "in_los": bool(snapshot.in_los[row]),
         "max_deviation": _number(snapshot.max_deviation[row]),
+        "path_length": _number(snapshot.path_length[row]), "progress": _number(snapshot.progress[row]),
+        "stretch": _number(snapshot.stretch[row]),
         "threats": threats, "yielding": yielding,
     }

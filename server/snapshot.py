@@ -85,6 +85,9 @@ class Snapshot:
     time_left: np.ndarray
     distance_to_go: np.ndarray
     max_deviation: np.ndarray
+    path_length: np.ndarray       # length flown since spawn
+    progress: np.ndarray          # mean closure rate toward the fix / u_d (NaN before any controlled flight)
+    stretch: np.ndarray           # flown / direct length at arrival (NaN until arrived)
     threat_owner: np.ndarray
     threat_other: np.ndarray
     metrics: dict[str, Any]
@@ -129,14 +132,15 @@ def _frozen(array: np.ndarray) -> np.ndarray:
     return array
 
 
-def run_metrics(sim: Simulation) -> dict[str, Any]:
-    """GET /api/simulation's metrics: nav_core's run metrics, in the API's names (``stuck`` there is
-    an aircraft (nearly) stopped short of its target, nav_core's ``stalled``)."""
-    m = nav_metrics.run_metrics(sim)
-    return {"los_controlled": m["los_controlled"], "los_uncontrolled": m["los_uncontrolled"],
-            "min_clearance": m["min_clearance"], "arrivals": m["arrivals"],
-            "worst_arrival_ratio": m["worst_arrival_ratio"], "limited_steps_total": m["limited_steps"],
-            "past_bound": m["past_bound"], "stuck": m["stalled"]}
+def run_metrics(sim: Simulation, units: Units | None = None) -> dict[str, Any]:
+    """GET /api/simulation's metrics: nav_core's run metrics (see nav_core.metrics.run_metrics for
+    every key), speed changes in the scenario's display units, ``limited_steps`` named
+    ``limited_steps_total``.  ``still_flying``: controlled aircraft active, not arrived;
+    ``stalled``: aircraft found stalled at least once; ``stuck`` = ``still_flying`` (deprecated
+    alias, kept for old clients; it used to mean an aircraft nearly stopped short of its target)."""
+    m = nav_metrics.run_metrics(sim, units)
+    m["limited_steps_total"] = m.pop("limited_steps")
+    return m
 
 
 def _counts(world_status: np.ndarray, priority: np.ndarray, mode_code: np.ndarray) -> dict[str, dict[str, int]]:
@@ -203,6 +207,7 @@ def build_snapshot(sim: Simulation, *, version: int, running: bool, sim_speed: f
         threat_owner = threat_other = np.zeros(0, dtype=np.int64)
 
     heading_rad = pick(world.heading)
+    figures = nav_metrics.flight_figures(sim)
     return Snapshot(
         version=version, step=int(world.step_index), time=float(world.time), running=running,
         sim_speed=sim_speed, dt=float(sim.config.dt), units=units.system, scenario=scenario,
@@ -226,9 +231,12 @@ def build_snapshot(sim: Simulation, *, version: int, running: bool, sim_speed: f
         time_left=_frozen(time_left),
         distance_to_go=_frozen(np.hypot(position[:, 0] - target[:, 0], position[:, 1] - target[:, 1])),
         max_deviation=_frozen(pick(world.max_deviation)),
+        path_length=_frozen(pick(world.path_length)),
+        progress=_frozen(pick(figures.progress)),
+        stretch=_frozen(pick(figures.stretch)),
         threat_owner=_frozen(np.ascontiguousarray(threat_owner, dtype=np.int64)),
         threat_other=_frozen(np.ascontiguousarray(threat_other, dtype=np.int64)),
-        metrics=run_metrics(sim),
+        metrics=run_metrics(sim, units),
         counts=_counts(world.status, priority, mode_code),
         params=params,
         error=error,

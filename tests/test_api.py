@@ -68,8 +68,14 @@ def test_simulation_state(client: TestClient) -> None:
     assert state["step"] == 0 and state["running"] is False and state["speed"] == 1.0 and state["dt"] == 0.01
     assert state["counts"]["by_class"] == {"1": 4, "2": 1}
     assert state["counts"]["by_status"]["active"] == 5 and state["counts"]["by_mode"] == {"normal": 5}
-    assert set(state["metrics"]) == {"los_controlled", "los_uncontrolled", "min_clearance", "arrivals",
-                                     "worst_arrival_ratio", "limited_steps_total", "past_bound", "stuck"}
+    assert {"los_controlled", "los_uncontrolled", "min_clearance", "arrivals", "worst_arrival_ratio",
+            "limited_steps_total", "past_bound", "stuck", "still_flying", "stalled", "encounters_controlled",
+            "encounters_controlled_controlled", "encounters_controlled_class0", "deepest_intrusion",
+            "progress_median", "progress_mean", "stretch_median", "stretch_p95", "delay_median", "delay_max",
+            "speed_change_p50", "speed_change_p99", "speed_change_max", "speed_change_unit", "at_bound_share",
+            "max_speed_demand", "boundary_violations"} <= set(state["metrics"])
+    assert state["metrics"]["stuck"] == state["metrics"]["still_flying"] == 5   # stuck: deprecated alias
+    assert state["metrics"]["stalled"] == 0 and state["metrics"]["speed_change_unit"] == "units/s^2"
     assert state["metrics"]["min_clearance"] is None      # no step yet: inf is never sent
     assert state["error"] is None and state["lagging"] is False
     assert {"ms_per_step", "us_per_agent_step", "snapshot_ms"} <= set(state["step_cost"])
@@ -88,6 +94,8 @@ def test_aircraft_list_filters_and_detail(client: TestClient) -> None:
     assert math.isclose(a5["heading"], 90.0, abs_tol=1.0) and a5["speed"] > 0
     assert a5["bound"] == pytest.approx(250.0) and a5["time_left"] == pytest.approx(250.0 - 0.1)
     assert a5["phi"] is not None and 0 < a5["phi"] < 1 and a5["limited_steps"] == 0
+    assert a5["path_length"] == pytest.approx(0.1, rel=0.05)       # flown: 10 steps of 0.01 s at speed 1
+    assert a5["progress"] is not None and 0.5 < a5["progress"] <= 1.0 + 1e-9 and a5["stretch"] is None
     for bad, field in (({"priority": -1}, "priority"), ({"mode": "bogus"}, "mode"), ({"status": "gone"}, "status")):
         response = client.get("/api/aircraft", params=bad)
         assert response.status_code == 422 and field in fields_of(response)

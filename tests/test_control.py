@@ -72,6 +72,7 @@ def _law_state(seed: int, profile: str):
     """A mid-run state of a small dense random scene, and the law's inputs for it."""
     scenario = uniform_traffic(12, seed=seed, neighbours=6.0, sensing_range=3.0, profile=profile,
                                priorities=(1, 2))
+    scenario = scenario.model_copy(update={"controller": scenario.controller.model_copy(update={"law": "paper"})})
     sim = build_simulation(scenario)
     for _ in range(20):
         sim.step()
@@ -161,6 +162,8 @@ def test_acceleration_limit_bounds_speed_changes_and_is_counted():
 
     data = random_sector(30, seed=3).model_dump()
     data["limits"]["acceleration_max"] = 2.0            # kt/s
+    data["limits"]["deceleration_max"] = 2.0
+    data["controller"]["law"] = "paper"                 # the paper's law asks for jumps: the limit binds
     sim = build_simulation(parse_scenario(data))
     step = 2.0 / 3600.0 * sim.config.dt
     before = sim.world.speed.copy()

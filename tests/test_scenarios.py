@@ -53,14 +53,14 @@ def _by_callsign(result):
 def test_stream_crossing_stream_flies_straight_and_the_crosser_weaves(results):
     aircraft = _by_callsign(results["stream_crossing"][1])
     for cs in ("A1", "A2", "A3", "A4"):
-        assert aircraft[cs]["max_deviation"] < 0.05 * aircraft[cs]["path_length"]
-    assert aircraft["A5"]["max_deviation"] > 0.1 * aircraft["A5"]["path_length"]
+        assert aircraft[cs]["max_deviation"] < 0.05 * aircraft[cs]["direct_length"]
+    assert aircraft["A5"]["max_deviation"] > 0.1 * aircraft["A5"]["direct_length"]
 
 
 def test_stream_crossing_emergency_crosser_straight_and_the_stream_gives_way(results):
     aircraft = _by_callsign(results["stream_crossing_emergency"][1])
-    assert aircraft["A5"]["max_deviation"] < 0.05 * aircraft["A5"]["path_length"]
-    assert max(aircraft[cs]["max_deviation"] / aircraft[cs]["path_length"] for cs in ("A1", "A2", "A3", "A4")) > 0.05
+    assert aircraft["A5"]["max_deviation"] < 0.05 * aircraft["A5"]["direct_length"]
+    assert max(aircraft[cs]["max_deviation"] / aircraft[cs]["direct_length"] for cs in ("A1", "A2", "A3", "A4")) > 0.05
 
 
 def test_faulty_intruder_keeps_its_path_and_nobody_loses_separation_with_it():

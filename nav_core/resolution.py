@@ -1,0 +1,272 @@
+"""Conflict resolution inside the flight envelope: the decentralised safety filter of the envelope law.
+
+Owns :func:`predicted_offsets` (the paper's field evaluated on predicted relative geometry: each
+close threat placed where it will be nearest within the look-ahead) and :func:`resolve`, which
+turns the navigation function's nominal command into the flyable command that keeps separation.
+
+Model.  Each candidate command is a heading psi_c and a speed V_c.  Own motion under it is predicted
+with the envelope: a roll-in delay of roll_time / 2 on the present heading, a turn at the
+bank-limited rate w_max(V) through wrap(psi_c - psi_i), then straight flight; the speed moves toward
+V_c at the acceleration limit (its mean over the look-ahead is used).  The turn is followed by two
+chords (sagitta < R (1 - cos(turn / 4)), i.e. < 8 % of the turn radius for a 90 deg turn), so each
+of the three phases is a straight relative motion against a threat flying at its sensed velocity,
+and the nearest approach of each is exact (closest point of approach, clipped to the phase).
+
+Responsibility by class comes from the threat sets: a pair is in i's set iff c_j <= c_i, so a
+lower class takes all of the avoidance against a higher one, equal classes both avoid (each as if
+the other held its course), class 0 avoids nobody.  A candidate is feasible when its predicted
+nearest approach to every threat stays >= (1 + margin) (r_i + r_j) over the look-ahead; the
+feasible candidate nearest the nominal heading wins, with a small preference for the previous
+command (no chatter) and for turning right (the rules of the air; it also breaks exact
+symmetries).  When no candidate is feasible the one with the largest predicted clearance is flown,
+and the row is reported (``conflict`` without ``feasible``).
+
+Vectorised over rows x candidates and pairs x candidates; pairs come sorted by owner row.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .control import wrap_angle
+from .envelope import RowEnvelope
+
+RIGHT_TURN_PREFERENCE = 0.03     # rad of heading cost a right-hand candidate is spared
+RIGHT_PASS_BIAS = 0.1            # fraction of r_i + r_j the predicted offset is shifted to pass right
+PREVIOUS_COMMAND_WEIGHT = 1.0    # heading cost per rad away from the previous command (commitment)
+SPEED_WEIGHT = 3.0               # heading-cost rad per unit of |V_c - V_nom| / V_nom (speed is the slow lever)
+INFEASIBLE_CLEARANCE_WEIGHT = 20.0 
+ESCAPE_WEIGHT = 10.0             # cost per separation of distance at the end of the look-ahead (gets out of a margin)
+URGENCY_WEIGHT = 100.0           # cost of a predicted violation now (vs at the end of the look-ahead)
+RETURN_MARGIN = 0.1              # extra margin (fraction of r_i + r_j) the nominal needs to be taken back
+BOUNDARY_COST = 2.0              # cost of a candidate whose predicted position leaves the sector
+
+
+def predicted_offsets(dx: np.ndarray, dy: np.ndarray, rvx: np.ndarray, rvy: np.ndarray,
+                      horizon: np.ndarray, sensing_radius: float,
+                      right_bias: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """delta*_ij = delta_ij + v_rel t*, t* = argmin over [0, T] of |delta_ij + v_rel t|
+    (delta = q_i - q_j, v_rel = v_i - v_j, T per pair); returned with |delta*|^2, held just inside
+    R_s so the field sees it as a close threat whose g_ij tends to 1 at the sensing edge.
+
+    right_bias (length) shifts delta* to the right of v_rel: where the predicted encounter is a
+    direct hit (delta* ~ 0, no preferred side) the field then pushes i to pass the threat on its
+    right, the same way on both sides of a symmetric encounter (rules of the air)."""
+    speed2 = rvx * rvx + rvy * rvy
+    closing = -(dx * rvx + dy * rvy)
+    t_star = np.clip(np.divide(closing, speed2, out=np.zeros_like(speed2), where=speed2 > 0.0), 0.0, horizon)
+    px, py = dx + rvx * t_star, dy + rvy * t_star
+    if np.any(right_bias):
+        inv = np.divide(1.0, np.sqrt(speed2), out=np.zeros_like(speed2), where=speed2 > 0.0)
+        px += right_bias * rvy * inv                               # right of (a, b) is (b, -a)
+        py -= right_bias * rvx * inv
+    dist2 = px * px + py * py
+    edge2 = (sensing_radius * (1.0 - 1e-9)) ** 2
+    far = dist2 > edge2
+    if far.any():
+        shrink = np.sqrt(edge2 / dist2[far])
+        px[far] *= shrink
+        py[far] *= shrink
+        dist2[far] = edge2
+    return px, py, dist2
+
+
+@dataclass
+class Resolution:
+    """The commands of the M rows, with what the filter found (each (M,))."""
+
+    heading: np.ndarray            # psi_c commanded
+    speed: np.ndarray              # V_c commanded
+    conflict: np.ndarray           # the nominal command was predicted to lose separation
+    feasible: np.ndarray           # a conflict-free candidate was found (True where no conflict)
+    predicted_clearance: np.ndarray  # predicted nearest approach - (r_i + r_j) of the flown command (inf: no threat)
+
+
+def _own_path(heading: np.ndarray, speed: np.ndarray, turn_rate: np.ndarray, candidate_heading: np.ndarray,
+              candidate_speed: np.ndarray, envelope: RowEnvelope, horizon: np.ndarray, rows: np.ndarray):
+    """Own predicted motion under each candidate (rows x K): the phase end times t1 < t2 < T and
+    the velocities of the three phases (chord, chord, straight)."""
+    psi = heading[rows][:, None]
+    V = np.abs(speed[rows])[:, None]
+    T = horizon[rows][:, None]
+    accel = np.where(candidate_speed >= V, envelope.accel[rows][:, None], envelope.decel[rows][:, None])
+    # mean speed over [0, T] moving toward V_c at the rate limit
+    change = candidate_speed - V
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ramp = np.minimum(np.abs(change) / accel, T)
+    ramp = np.where(np.isfinite(ramp), ramp, 0.0)
+    # distance over [0, T] = V ramp + sign(change) a ramp^2 / 2 + V_c (T - ramp); mean = distance / T
+    limited = np.isfinite(accel)
+    signed_accel = np.sign(change) * np.where(limited, accel, 0.0)
+    distance = V * ramp + 0.5 * signed_accel * ramp * ramp + candidate_speed * (T - ramp)
+    mean_speed = np.where(T > 0, distance / np.maximum(T, 1e-300), candidate_speed)
+    mean_speed = np.maximum(mean_speed, 0.0)
+
+    turn = wrap_angle(candidate_heading - psi)
+    w_max = np.maximum(turn_rate[rows], 1e-9)[:, None]
+    delay = 0.5 * envelope.roll_time
+    t_end = np.minimum(delay + np.abs(turn) / w_max, T)
+    t_mid = np.minimum(delay + 0.5 * np.abs(turn) / w_max, T)
+    # heading reached at the phase ends (the turn may be cut by the horizon)
+    signed_rate = np.where(turn < 0, -w_max, w_max)
+    psi_mid = psi + signed_rate * np.maximum(t_mid - delay, 0.0)
+    psi_end = psi + signed_rate * np.maximum(t_end - delay, 0.0)
+    radius = mean_speed / w_max
+
+    def arc(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Displacement along the arc from psi to theta (signed turn), after the straight delay."""
+        turning = np.abs(theta - psi) > 1e-12
+        ax = np.where(turning, np.where(turn < 0, -radius, radius) * (np.sin(theta) - np.sin(psi)), 0.0)
+        ay = np.where(turning, np.where(turn < 0, -radius, radius) * (np.cos(psi) - np.cos(theta)), 0.0)
+        lead = mean_speed * np.minimum(delay, t_end)
+        return lead * np.cos(psi) + ax, lead * np.sin(psi) + ay
+
+    mid_x, mid_y = arc(psi_mid)
+    end_x, end_y = arc(psi_end)
+    return t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end
+
+
+def _segment(rx: np.ndarray, ry: np.ndarray, vx: np.ndarray, vy: np.ndarray, length: np.ndarray,
+             need2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One straight phase r(s) = r + v s, s in [0, length]: min |r(s)|^2 (closest point of approach)
+    and the first s with |r(s)|^2 < need2 (inf if none; 0 if already inside)."""
+    vv = vx * vx + vy * vy
+    rv = rx * vx + ry * vy
+    s = np.clip(np.divide(-rv, vv, out=np.zeros_like(vv), where=vv > 0.0), 0.0, length)
+    px, py = rx + vx * s, ry + vy * s
+    c = rx * rx + ry * ry - need2
+    disc = rv * rv - vv * c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        enter = (-rv - np.sqrt(np.maximum(disc, 0.0))) / vv
+    entering = (vv > 0.0) & (disc >= 0.0) & (rv < 0.0) & (enter <= length)
+    entry = np.where(c <= 0.0, 0.0, np.where(entering, enter, np.inf))
+    return px * px + py * py, entry
+
+
+def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray, vjx: np.ndarray,
+                     vjy: np.ndarray, need2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(P, K) squared nearest predicted distance over the look-ahead for every pair and candidate,
+    the predicted time the distance first drops below sqrt(need2) (inf: never within T), and the
+    squared distance at the end of the look-ahead."""
+    t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end = own
+    o = owner_row
+    tm, te, TT = t_mid[o], t_end[o], T[o]
+    mx, my, ex, ey = mid_x[o], mid_y[o], end_x[o], end_y[o]
+    vx_j, vy_j = vjx[:, None], vjy[:, None]
+    r0x, r0y = dx[:, None], dy[:, None]
+    n2 = need2[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv1 = np.where(tm > 0, 1.0 / tm, 0.0)
+        inv2 = np.where(te > tm, 1.0 / (te - tm), 0.0)
+    # phase 1: chord 0 -> t_mid (roll-in delay and the first half of the turn)
+    best, entry = _segment(r0x, r0y, mx * inv1 - vx_j, my * inv1 - vy_j, tm, n2)
+    # phase 2: chord t_mid -> t_end
+    r1x, r1y = r0x + mx - vx_j * tm, r0y + my - vy_j * tm
+    d2, e2 = _segment(r1x, r1y, (ex - mx) * inv2 - vx_j, (ey - my) * inv2 - vy_j, te - tm, n2)
+    np.minimum(best, d2, out=best)
+    np.minimum(entry, tm + e2, out=entry)
+    # phase 3: straight on the new heading t_end -> T
+    r2x, r2y = r0x + ex - vx_j * te, r0y + ey - vy_j * te
+    speed = mean_speed[o]
+    heading = psi_end[o]
+    v3x, v3y = speed * np.cos(heading) - vx_j, speed * np.sin(heading) - vy_j
+    d2, e3 = _segment(r2x, r2y, v3x, v3y, TT - te, n2)
+    np.minimum(best, d2, out=best)
+    np.minimum(entry, te + e3, out=entry)
+    fx, fy = r2x + v3x * (TT - te), r2y + v3y * (TT - te)
+    return best, entry, fx * fx + fy * fy
+
+
+def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, position: np.ndarray,
+            nominal_heading: np.ndarray, nominal_speed: np.ndarray, previous_heading: np.ndarray,
+            envelope: RowEnvelope, horizon: np.ndarray, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray,
+            vjx: np.ndarray, vjy: np.ndarray, separation: np.ndarray, margin: float, headings: int,
+            workspace_radius: float, own_radius: np.ndarray) -> Resolution:
+    """Commands (psi_c, V_c) for M rows.  Per row: heading, |speed|, w_max at that speed, position;
+    the nominal command from the field; the previous command; the look-ahead.  Per pair (sorted by
+    owner_row): delta = q_i - q_j, the threat's sensed velocity, r_i + r_j."""
+    M = heading.shape[0]
+    out = Resolution(heading=nominal_heading.copy(), speed=nominal_speed.copy(), conflict=np.zeros(M, dtype=bool),
+                     feasible=np.ones(M, dtype=bool), predicted_clearance=np.full(M, np.inf))
+    if owner_row.size == 0:
+        return out
+    has_pairs = np.zeros(M, dtype=bool)
+    has_pairs[owner_row] = True
+    rows = np.flatnonzero(has_pairs)
+    local = np.full(M, -1, dtype=np.int64)
+    local[rows] = np.arange(rows.size)
+    pair_local = local[owner_row]
+    starts = np.searchsorted(pair_local, np.arange(rows.size))
+    need = separation * (1.0 + margin)
+    need2 = need * need
+    back2 = (separation * (1.0 + margin + RETURN_MARGIN)) ** 2
+
+    # --- first pass: is the nominal command (and the previous one) conflict-free? -------------------
+    first_heading = np.column_stack([nominal_heading[rows], previous_heading[rows]])
+    first_speed = np.column_stack([nominal_speed[rows], nominal_speed[rows]])
+    own = _own_path(heading, speed, turn_rate_max, first_heading, first_speed, envelope, horizon, rows)
+    d2, _, _ = nearest_approach(own, pair_local, dx, dy, vjx, vjy, back2)
+    nominal_ok = np.minimum.reduceat(d2[:, 0] - back2, starts) >= 0.0
+    clear = np.sqrt(d2[:, 0]) - separation
+    out.predicted_clearance[rows] = np.minimum.reduceat(clear, starts)
+    conflicted = rows[~nominal_ok]
+    if conflicted.size == 0:
+        return out
+    out.conflict[conflicted] = True
+
+    # --- full search over candidates for the conflicted rows ------------------------------------------
+    sub = np.isin(pair_local, np.flatnonzero(~nominal_ok))
+    sub_pairs = np.flatnonzero(sub)
+    sub_local = np.full(rows.size, -1, dtype=np.int64)
+    sub_local[~nominal_ok] = np.arange(conflicted.size)
+    pair_sub = sub_local[pair_local[sub_pairs]]
+    sub_starts = np.searchsorted(pair_sub, np.arange(conflicted.size))
+
+    offsets = np.linspace(-np.pi, np.pi, headings, endpoint=False)
+    nom = nominal_heading[conflicted][:, None]
+    grid = nom + offsets[None, :]
+    current = heading[conflicted][:, None]
+    previous = previous_heading[conflicted][:, None]
+    speed_nom = nominal_speed[conflicted][:, None]
+    slow = np.maximum(envelope.speed_min[conflicted], 0.0)[:, None]
+    fast = envelope.speed_max[conflicted][:, None]
+    cand_heading = np.hstack([grid, current, previous, nom, nom, current, current, previous, previous])
+    cand_speed = np.hstack([np.repeat(speed_nom, headings, axis=1), speed_nom, speed_nom, slow, fast, slow, fast,
+                            slow, fast])
+    own = _own_path(heading, speed, turn_rate_max, cand_heading, cand_speed, envelope, horizon, conflicted)
+    d2, entry, d2_end = nearest_approach(own, pair_sub, dx[sub_pairs], dy[sub_pairs], vjx[sub_pairs], vjy[sub_pairs],
+                                 need2[sub_pairs])
+    sep = separation[sub_pairs][:, None]
+    clearance = np.sqrt(d2) - sep                                      # predicted nearest approach - r_ij
+    worst_ratio = np.minimum.reduceat(clearance / sep, sub_starts, axis=0)        # in separations
+    first_entry = np.minimum.reduceat(entry, sub_starts, axis=0)      # time the margin is first broken
+    end_ratio = np.minimum.reduceat(np.sqrt(d2_end) / sep, sub_starts, axis=0)   # where the look-ahead leaves it
+    feasible = ~np.isfinite(first_entry)
+
+    deviation = np.abs(wrap_angle(cand_heading - nom))
+    right = wrap_angle(cand_heading - current) < -1e-9                 # clockwise (to the right)
+    cost = deviation + PREVIOUS_COMMAND_WEIGHT * np.abs(wrap_angle(cand_heading - previous)) \
+        + SPEED_WEIGHT * np.abs(cand_speed - speed_nom) / np.maximum(speed_nom, 1e-12) \
+        - RIGHT_TURN_PREFERENCE * right
+    # keep inside the sector: the predicted position at the end of the look-ahead
+    t_mid, t_end, T, _, (end_x, end_y), mean_speed, psi_end = own
+    fx = position[conflicted, 0][:, None] + end_x + mean_speed * (T - t_end) * np.cos(psi_end)
+    fy = position[conflicted, 1][:, None] + end_y + mean_speed * (T - t_end) * np.sin(psi_end)
+    outside = np.hypot(fx, fy) + own_radius[conflicted][:, None] > workspace_radius
+    cost = cost + BOUNDARY_COST * outside
+    # nothing feasible: put the predicted violation off as long as possible (time for the traffic to
+    # change), then the largest predicted clearance
+    T_rows = horizon[conflicted][:, None]
+    urgency = 1.0 - np.minimum(first_entry, T_rows) / T_rows
+    score = np.where(feasible, cost, 1e3 + URGENCY_WEIGHT * urgency - INFEASIBLE_CLEARANCE_WEIGHT * worst_ratio
+                     - ESCAPE_WEIGHT * np.minimum(end_ratio, 2.0) + cost)
+    best = np.argmin(score, axis=1)
+    pick = np.arange(conflicted.size)
+    out.heading[conflicted] = wrap_angle(cand_heading[pick, best])
+    out.speed[conflicted] = cand_speed[pick, best]
+    out.feasible[conflicted] = feasible[pick, best]
+    flown = clearance[np.arange(sub_pairs.size), best[pair_sub]]         # per pair, under the chosen command
+    out.predicted_clearance[conflicted] = np.minimum.reduceat(flown, sub_starts)
+    return out
