@@ -34,8 +34,8 @@ from .field import field_kernel_xy, field_rate
 from .neighbours import DirectedCandidates, NeighbourCache, PairList, directed_candidates, rows_and_slots
 from .envelope import execute, lookahead_time, row_envelope
 from .params import StepConfig
-from .resolution import RIGHT_PASS_BIAS, predicted_offsets, resolve
-from .state import (MODE_NAMES, Mode, Profile, Status, World, concat, controlled, in_world,
+from .resolution import RIGHT_PASS_BIAS, predicted_offsets, resolve, turn_to
+from .state import (MODE_NAMES, Mode, Profile, Status, World, concat, controlled, effective_priority, in_world,
                     resolve_class)
 
 
@@ -156,9 +156,9 @@ def guidance_radius(params, guard, radius_sum: np.ndarray) -> float:
 
 
 def guidance_params(params, guard, radius_sum: np.ndarray):
-    """NFParams of the guidance field (see guidance_radius)."""
-    radius = guidance_radius(params, guard, radius_sum)
-    return params if radius == params.sensing_radius else params.replace(sensing_radius=radius)
+    """NFParams of the guidance field: R_s -> the guidance radius, gamma_i measured in 2 R_w."""
+    return params.replace(sensing_radius=guidance_radius(params, guard, radius_sum),
+                          target_distance_scale=2.0 * params.workspace_radius)
 
 
 def _paper_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
@@ -251,19 +251,28 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
     U = control.reference_speed(distance, desired, world.arrival_radius[rows])   # U_i
     holding = world.status[rows] == Status.HOLDING
     nominal_speed = np.clip(np.where(holding, 0.0, U), np.maximum(env.speed_min, 0.0), env.speed_max)
+    # a forward-only aircraft is never guided backwards: the field's turn away from the bearing to
+    # the fix (its choice of side) is kept, saturated at guard.guidance_deviation
+    bearing = np.arctan2(target[:, 1] - qy, target[:, 0] - qx)
+    limit = guard.guidance_deviation
+    turn_away = control.wrap_angle(nominal_heading - bearing)
+    nominal_heading = np.where(env.forward_only, bearing + limit * np.tanh(turn_away / limit), nominal_heading)
     no_gradient = ~(grad[:, 0] ** 2 + grad[:, 1] ** 2 > 0.0)
-    nominal_heading = np.where(no_gradient, heading, nominal_heading)
+    nominal_heading = np.where(no_gradient, np.where(distance > 0, bearing, heading), nominal_heading)
 
     # --- 2. safety filter ------------------------------------------------------------------------------
     previous = world.command_heading[rows]
     previous = np.where(np.isnan(previous), heading, previous)
+    rank = effective_priority(world)
+    reciprocal = (guard.reciprocal & (rank.take(pairs.other) == rank.take(pairs.owner))
+                  & (world.mode.take(pairs.other) == Mode.NORMAL)) if guard.reciprocal else None
     plan = resolve(heading, speed, turn_rate_max, q, nominal_heading, nominal_speed, previous, env, horizon,
                    owner_row, dx, dy, vjx, vjy, radius_sum, guard.margin, guard.headings,
-                   params.workspace_radius, world.radius[rows])
+                   params.workspace_radius, world.radius[rows], reciprocal, world.turn_rate[rows])
 
     # --- 3. execution: heading error -> turn rate, speed toward the command ---------------------------
     # the heading error left once the present turn rate is rolled out (w roll_time / 2 of it)
-    error = control.wrap_angle(plan.heading - heading - world.turn_rate[rows] * (0.5 * env.roll_time))
+    error = turn_to(plan.heading, heading, world.turn_rate[rows]) - world.turn_rate[rows] * (0.5 * env.roll_time)
     gain = min(params.k_phi, 0.8 / dt)
     w_command = gain * error
     u_command = plan.speed

@@ -255,7 +255,7 @@ def field_kernel_xy(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarr
 
     # --- target gamma_i and cooperation f_i ---------------------------------------------------------
     ox, oy = px - tx, py - ty
-    gamma = (ox * ox + oy * oy) / R_w**2                                         # gamma_i
+    gamma = (ox * ox + oy * oy) / params.target_scale**2                         # gamma_i = |q_i - q_di|^2 / R_w^2
     f, df = cooperation(G, params)                                               # f_i, f_i'(G)
 
     # --- Phi_i = N / (N^k + G beta)^(1/k),  N = gamma + f ----------------------------------------------
@@ -272,7 +272,7 @@ def field_kernel_xy(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarr
     a_G = np.where(valid, a_N * df + a_A * beta, 0.0)
     a_beta = np.where(valid, a_A * G, 0.0)
     a_N = np.where(valid, a_N, 0.0)
-    dgamma = 2.0 / R_w**2
+    dgamma = 2.0 / params.target_scale**2
     grad_x = a_N * dgamma * ox + a_G * dGx + a_beta * dbeta_coef * px
     grad_y = a_N * dgamma * oy + a_G * dGy + a_beta * dbeta_coef * py
     primal = _Primal(owner=owner, row_products=row_products, px=px, py=py, dx=dx, dy=dy,
@@ -312,7 +312,7 @@ def field_rate(result: FieldResult, params: NFParams, vx: np.ndarray, vy: np.nda
     y_rate = np.where(p.in_band & (p.y > 0.0), -2.0 * (p.px * vx + p.py * vy) / p.band_scale, 0.0)
     beta_rate = np.where(p.in_band, shaping_derivative(p.y) * y_rate, 0.0)
     dbeta_coef_rate = np.where(p.in_band, shaping_second_derivative(p.y) * y_rate * (-2.0 / p.band_scale), 0.0)
-    gamma_rate = 2.0 * (p.ox * vx + p.oy * vy) / R_w**2
+    gamma_rate = 2.0 * (p.ox * vx + p.oy * vy) / params.target_scale**2
     coop = p.G <= X
     d2f = np.where(coop, -6.0 * Y / X**2 + 12.0 * Y / X**3 * p.G, 0.0)          # f''(G)
     f_rate = p.df * G_rate
@@ -331,7 +331,7 @@ def field_rate(result: FieldResult, params: NFParams, vx: np.ndarray, vy: np.nda
     a_N_rate = np.where(valid, a_N_rate, 0.0)
     a_G_rate = np.where(valid, a_G_rate, 0.0)
     a_beta_rate = np.where(valid, a_beta_rate, 0.0)
-    dgamma = 2.0 / R_w**2
+    dgamma = 2.0 / params.target_scale**2
     rate_x = (a_N_rate * dgamma * p.ox + p.a_N * dgamma * vx + a_G_rate * p.dGx + p.a_G * dGx_rate
               + a_beta_rate * p.dbeta_coef * p.px + p.a_beta * (dbeta_coef_rate * p.px + p.dbeta_coef * vx))
     rate_y = (a_N_rate * dgamma * p.oy + p.a_N * dgamma * vy + a_G_rate * p.dGy + p.a_G * dGy_rate

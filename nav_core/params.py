@@ -28,6 +28,10 @@ class NFParams:
     separation_buffer       added to r_i + r_j inside the field only (not to the LoS test): the
                             margin real speed and turn limits need, since the paper's guarantee
                             assumes unbounded speed (0 = the paper's field exactly)
+    target_distance_scale   gamma_i = |q_i - q_di|^2 / scale^2; None = R_w (the paper).  The envelope
+                            law's guidance field uses 2 R_w so gamma_i <= 1 for any target in the
+                            sector: with gamma up to 4 (exit fixes across the sector) N^k swamps
+                            G_i beta_i and the target's pull all but vanishes against any threat
     """
 
     workspace_radius: float
@@ -39,6 +43,12 @@ class NFParams:
     eps_omega: float = 0.1
     k_phi: float = 2.0
     separation_buffer: float = 0.0
+    target_distance_scale: float | None = None
+
+    @property
+    def target_scale(self) -> float:
+        """The length gamma_i is measured in: R_w (the paper), or target_distance_scale."""
+        return self.workspace_radius if self.target_distance_scale is None else self.target_distance_scale
 
     def __post_init__(self) -> None:
         problems = []
@@ -58,6 +68,8 @@ class NFParams:
             problems.append("eps_omega must be > 0")
         if not self.k_phi > 0:
             problems.append("k_phi must be > 0")
+        if self.target_distance_scale is not None and not self.target_distance_scale > 0:
+            problems.append("target_distance_scale must be > 0")
         if not 0 <= self.separation_buffer < self.sensing_radius:
             problems.append("separation_buffer must be in [0, sensing_radius)")
         if problems:
@@ -117,6 +129,10 @@ class GuardParams:
     guidance_radius the shaping radius of the field that gives the nominal heading (the paper's
                    formulas with R_s -> this, on predicted geometry); None: 2 x the largest r_i + r_j
                    in range, at most R_s.  Sensing (who is in the threat set) stays R_s
+    guidance_deviation  rad; aircraft: the nominal heading's turn away from the bearing to the fix
+                   saturates at this (the field picks the side; it never guides an aircraft backwards)
+    reciprocal     equal classes share a conflict: each aircraft plans as if the other takes half
+                   (False: each takes all of it, as if the other held its course)
     stall_window   s over which progress toward the fix is measured for stall detection
     stall_progress a controlled aircraft that closed less than this fraction of u_d * window is stalled
     boost_time     s a stalled aircraft keeps its temporary right of way
@@ -128,6 +144,8 @@ class GuardParams:
     reaction_time: float = 10.0
     headings: int = 24
     guidance_radius: float | None = None
+    reciprocal: bool = False
+    guidance_deviation: float = 0.785398   # rad (45 deg)
     stall_window: float = 120.0
     stall_progress: float = 0.2
     boost_time: float = 180.0
@@ -146,6 +164,8 @@ class GuardParams:
             problems.append("headings must be in [4, 180]")
         if self.guidance_radius is not None and not self.guidance_radius > 0:
             problems.append("guidance_radius must be > 0")
+        if not 0 < self.guidance_deviation <= 3.1416:
+            problems.append("guidance_deviation must be in (0, pi]")
         if not self.stall_window > 0:
             problems.append("stall_window must be > 0")
         if not 0 < self.stall_progress < 1:

@@ -34,11 +34,15 @@ from .control import wrap_angle
 from .envelope import RowEnvelope
 
 RIGHT_TURN_PREFERENCE = 0.03     # rad of heading cost a right-hand candidate is spared
+TURN_KEEP_ANGLE = 2.618          # rad (150 deg): beyond this a turn keeps its present direction
+SPEED_CHANGE_WEIGHT = 1.0        # cost per unit of |V_c - V_now| / V_nom (no speed flip-flops)
 RIGHT_PASS_BIAS = 0.1            # fraction of r_i + r_j the predicted offset is shifted to pass right
 PREVIOUS_COMMAND_WEIGHT = 1.0    # heading cost per rad away from the previous command (commitment)
 SPEED_WEIGHT = 3.0               # heading-cost rad per unit of |V_c - V_nom| / V_nom (speed is the slow lever)
 INFEASIBLE_CLEARANCE_WEIGHT = 20.0 
-ESCAPE_WEIGHT = 10.0             # cost per separation of distance at the end of the look-ahead (gets out of a margin)
+CONFLICT_WEIGHT = 40.0           # cost per unit of urgency-and-depth-weighted predicted violation
+VIOLATION_COST = 5.0             # any predicted violation at all
+ESCAPE_WEIGHT = 2.0             # cost per separation of distance at the end of the look-ahead (gets out of a margin)
 URGENCY_WEIGHT = 100.0           # cost of a predicted violation now (vs at the end of the look-ahead)
 RETURN_MARGIN = 0.1              # extra margin (fraction of r_i + r_j) the nominal needs to be taken back
 BOUNDARY_COST = 2.0              # cost of a candidate whose predicted position leaves the sector
@@ -84,8 +88,19 @@ class Resolution:
     predicted_clearance: np.ndarray  # predicted nearest approach - (r_i + r_j) of the flown command (inf: no threat)
 
 
+def turn_to(candidate_heading: np.ndarray, heading: np.ndarray, turn_rate_now: np.ndarray) -> np.ndarray:
+    """The signed turn that takes ``heading`` to ``candidate_heading``: the shorter way, except that
+    a turn of more than 150 deg keeps the way the aircraft is already turning (a command near
+    180 deg behind must not flip the turn from one step to the next).  The controller predicts
+    and flies the same turn."""
+    turn = wrap_angle(candidate_heading - heading)
+    against = (np.abs(turn) > TURN_KEEP_ANGLE) & (turn * turn_rate_now < 0.0)
+    return np.where(against, turn - np.sign(turn) * 2.0 * np.pi, turn)
+
+
 def _own_path(heading: np.ndarray, speed: np.ndarray, turn_rate: np.ndarray, candidate_heading: np.ndarray,
-              candidate_speed: np.ndarray, envelope: RowEnvelope, horizon: np.ndarray, rows: np.ndarray):
+              candidate_speed: np.ndarray, envelope: RowEnvelope, horizon: np.ndarray, rows: np.ndarray,
+              turn_rate_now: np.ndarray):
     """Own predicted motion under each candidate (rows x K): the phase end times t1 < t2 < T and
     the velocities of the three phases (chord, chord, straight)."""
     psi = heading[rows][:, None]
@@ -104,7 +119,7 @@ def _own_path(heading: np.ndarray, speed: np.ndarray, turn_rate: np.ndarray, can
     mean_speed = np.where(T > 0, distance / np.maximum(T, 1e-300), candidate_speed)
     mean_speed = np.maximum(mean_speed, 0.0)
 
-    turn = wrap_angle(candidate_heading - psi)
+    turn = turn_to(candidate_heading, psi, turn_rate_now[rows][:, None])
     w_max = np.maximum(turn_rate[rows], 1e-9)[:, None]
     delay = 0.5 * envelope.roll_time
     t_end = np.minimum(delay + np.abs(turn) / w_max, T)
@@ -146,14 +161,29 @@ def _segment(rx: np.ndarray, ry: np.ndarray, vx: np.ndarray, vy: np.ndarray, len
 
 
 def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray, vjx: np.ndarray,
-                     vjy: np.ndarray, need2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                     vjy: np.ndarray, need2: np.ndarray, reciprocal: np.ndarray | None = None,
+                     velocity: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(P, K) squared nearest predicted distance over the look-ahead for every pair and candidate,
     the predicted time the distance first drops below sqrt(need2) (inf: never within T), and the
-    squared distance at the end of the look-ahead."""
+    squared distance at the end of the look-ahead.
+
+    reciprocal (P,) marks pairs of equal class, where the other aircraft resolves the same conflict
+    from its side: each takes half, so own change of path (against holding the present velocity,
+    ``velocity`` per row) counts twice in the relative motion."""
     t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end = own
     o = owner_row
     tm, te, TT = t_mid[o], t_end[o], T[o]
     mx, my, ex, ey = mid_x[o], mid_y[o], end_x[o], end_y[o]
+    speed = mean_speed[o]
+    heading = psi_end[o]
+    v3x_own, v3y_own = speed * np.cos(heading), speed * np.sin(heading)
+    if reciprocal is not None and reciprocal.any():
+        vx0, vy0 = velocity[0][o][:, None], velocity[1][o][:, None]
+        twice = reciprocal[:, None]
+        mx, my = np.where(twice, 2.0 * mx - vx0 * tm, mx), np.where(twice, 2.0 * my - vy0 * tm, my)
+        ex, ey = np.where(twice, 2.0 * ex - vx0 * te, ex), np.where(twice, 2.0 * ey - vy0 * te, ey)
+        v3x_own = np.where(twice, 2.0 * v3x_own - vx0, v3x_own)
+        v3y_own = np.where(twice, 2.0 * v3y_own - vy0, v3y_own)
     vx_j, vy_j = vjx[:, None], vjy[:, None]
     r0x, r0y = dx[:, None], dy[:, None]
     n2 = need2[:, None]
@@ -169,9 +199,7 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
     np.minimum(entry, tm + e2, out=entry)
     # phase 3: straight on the new heading t_end -> T
     r2x, r2y = r0x + ex - vx_j * te, r0y + ey - vy_j * te
-    speed = mean_speed[o]
-    heading = psi_end[o]
-    v3x, v3y = speed * np.cos(heading) - vx_j, speed * np.sin(heading) - vy_j
+    v3x, v3y = v3x_own - vx_j, v3y_own - vy_j
     d2, e3 = _segment(r2x, r2y, v3x, v3y, TT - te, n2)
     np.minimum(best, d2, out=best)
     np.minimum(entry, te + e3, out=entry)
@@ -183,11 +211,15 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
             nominal_heading: np.ndarray, nominal_speed: np.ndarray, previous_heading: np.ndarray,
             envelope: RowEnvelope, horizon: np.ndarray, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray,
             vjx: np.ndarray, vjy: np.ndarray, separation: np.ndarray, margin: float, headings: int,
-            workspace_radius: float, own_radius: np.ndarray) -> Resolution:
+            workspace_radius: float, own_radius: np.ndarray, reciprocal: np.ndarray | None = None,
+            turn_rate_now: np.ndarray | None = None) -> Resolution:
     """Commands (psi_c, V_c) for M rows.  Per row: heading, |speed|, w_max at that speed, position;
     the nominal command from the field; the previous command; the look-ahead.  Per pair (sorted by
-    owner_row): delta = q_i - q_j, the threat's sensed velocity, r_i + r_j."""
+    owner_row): delta = q_i - q_j, the threat's sensed velocity, r_i + r_j, and whether the threat
+    shares the avoidance (equal class, controlled)."""
     M = heading.shape[0]
+    if turn_rate_now is None:
+        turn_rate_now = np.zeros(M)
     out = Resolution(heading=nominal_heading.copy(), speed=nominal_speed.copy(), conflict=np.zeros(M, dtype=bool),
                      feasible=np.ones(M, dtype=bool), predicted_clearance=np.full(M, np.inf))
     if owner_row.size == 0:
@@ -206,8 +238,10 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     # --- first pass: is the nominal command (and the previous one) conflict-free? -------------------
     first_heading = np.column_stack([nominal_heading[rows], previous_heading[rows]])
     first_speed = np.column_stack([nominal_speed[rows], nominal_speed[rows]])
-    own = _own_path(heading, speed, turn_rate_max, first_heading, first_speed, envelope, horizon, rows)
-    d2, _, _ = nearest_approach(own, pair_local, dx, dy, vjx, vjy, back2)
+    own = _own_path(heading, speed, turn_rate_max, first_heading, first_speed, envelope, horizon, rows, turn_rate_now)
+    velocity = (np.abs(speed) * np.cos(heading), np.abs(speed) * np.sin(heading))
+    d2, _, _ = nearest_approach(own, pair_local, dx, dy, vjx, vjy, back2, reciprocal,
+                                (velocity[0][rows], velocity[1][rows]))
     nominal_ok = np.minimum.reduceat(d2[:, 0] - back2, starts) >= 0.0
     clear = np.sqrt(d2[:, 0]) - separation
     out.predicted_clearance[rows] = np.minimum.reduceat(clear, starts)
@@ -235,20 +269,29 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     cand_heading = np.hstack([grid, current, previous, nom, nom, current, current, previous, previous])
     cand_speed = np.hstack([np.repeat(speed_nom, headings, axis=1), speed_nom, speed_nom, slow, fast, slow, fast,
                             slow, fast])
-    own = _own_path(heading, speed, turn_rate_max, cand_heading, cand_speed, envelope, horizon, conflicted)
+    own = _own_path(heading, speed, turn_rate_max, cand_heading, cand_speed, envelope, horizon, conflicted,
+                    turn_rate_now)
     d2, entry, d2_end = nearest_approach(own, pair_sub, dx[sub_pairs], dy[sub_pairs], vjx[sub_pairs], vjy[sub_pairs],
-                                 need2[sub_pairs])
+                                         need2[sub_pairs], None if reciprocal is None else reciprocal[sub_pairs],
+                                         (velocity[0][conflicted], velocity[1][conflicted]))
     sep = separation[sub_pairs][:, None]
     clearance = np.sqrt(d2) - sep                                      # predicted nearest approach - r_ij
     worst_ratio = np.minimum.reduceat(clearance / sep, sub_starts, axis=0)        # in separations
     first_entry = np.minimum.reduceat(entry, sub_starts, axis=0)      # time the margin is first broken
     end_ratio = np.minimum.reduceat(np.sqrt(d2_end) / sep, sub_starts, axis=0)   # where the look-ahead leaves it
-    feasible = ~np.isfinite(first_entry)
+    # a pair already inside the margin cannot be kept out of it: there the candidate must open the
+    # distance (no closer than now, and outside the margin by the end of the look-ahead)
+    d0 = dx[sub_pairs] ** 2 + dy[sub_pairs] ** 2
+    need_pairs = need[sub_pairs][:, None]
+    inside = (d0 < need2[sub_pairs])[:, None]
+    violated = np.where(inside, (d2_end < need_pairs ** 2) | (d2 < d0[:, None] * (1.0 - 1e-6)), np.isfinite(entry))
+    feasible = ~np.logical_or.reduceat(violated, sub_starts, axis=0)
 
     deviation = np.abs(wrap_angle(cand_heading - nom))
-    right = wrap_angle(cand_heading - current) < -1e-9                 # clockwise (to the right)
+    right = turn_to(cand_heading, current, turn_rate_now[conflicted][:, None]) < -1e-9   # clockwise (to the right)
     cost = deviation + PREVIOUS_COMMAND_WEIGHT * np.abs(wrap_angle(cand_heading - previous)) \
         + SPEED_WEIGHT * np.abs(cand_speed - speed_nom) / np.maximum(speed_nom, 1e-12) \
+        + SPEED_CHANGE_WEIGHT * np.abs(cand_speed - np.abs(speed[conflicted])[:, None]) / np.maximum(speed_nom, 1e-12) \
         - RIGHT_TURN_PREFERENCE * right
     # keep inside the sector: the predicted position at the end of the look-ahead
     t_mid, t_end, T, _, (end_x, end_y), mean_speed, psi_end = own
@@ -256,12 +299,17 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     fy = position[conflicted, 1][:, None] + end_y + mean_speed * (T - t_end) * np.sin(psi_end)
     outside = np.hypot(fx, fy) + own_radius[conflicted][:, None] > workspace_radius
     cost = cost + BOUNDARY_COST * outside
-    # nothing feasible: put the predicted violation off as long as possible (time for the traffic to
-    # change), then the largest predicted clearance
-    T_rows = horizon[conflicted][:, None]
-    urgency = 1.0 - np.minimum(first_entry, T_rows) / T_rows
-    score = np.where(feasible, cost, 1e3 + URGENCY_WEIGHT * urgency - INFEASIBLE_CLEARANCE_WEIGHT * worst_ratio
-                     - ESCAPE_WEIGHT * np.minimum(end_ratio, 2.0) + cost)
+    # every predicted violation costs, the more the sooner and the deeper it is (a conflict far in
+    # the look-ahead may still be resolved later, or by the other aircraft); a conflict-free
+    # candidate always beats one with a violation
+    T_pairs = horizon[conflicted][pair_sub][:, None]
+    soon = np.where(inside, 1.0, 1.0 - np.minimum(entry, T_pairs) / T_pairs)
+    depth = np.where(inside, np.maximum(need_pairs - np.sqrt(d2_end), 0.0) + np.sqrt(d0)[:, None] - np.sqrt(d2),
+                     np.maximum(need_pairs - np.sqrt(d2), 0.0)) / need_pairs
+    penalty = np.where(violated, (0.25 + soon) * (0.25 + depth), 0.0)
+    conflict_cost = np.add.reduceat(penalty, sub_starts, axis=0)
+    score = cost + CONFLICT_WEIGHT * conflict_cost + np.where(feasible, 0.0, VIOLATION_COST) \
+        - ESCAPE_WEIGHT * np.where(feasible, 0.0, np.minimum(end_ratio, 2.0))
     best = np.argmin(score, axis=1)
     pick = np.arange(conflicted.size)
     out.heading[conflicted] = wrap_angle(cand_heading[pick, best])

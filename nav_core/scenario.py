@@ -67,6 +67,8 @@ class ControllerSpec(Strict):
     margin: Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] = 0.15   # fraction of r_i + r_j
     reaction_time: NonNegative = 10.0      # s
     headings: Annotated[int, Field(ge=4, le=180)] = 24
+    guidance_radius: Positive | None = None   # length; None: 2 x the largest r_i + r_j (at most R_s)
+    reciprocal: bool = False               # True: equal classes plan to share each conflict half and half
     stall_window: Positive | None = None   # s; None: 120 s (atc), 5 s (unitless)
     stall_progress: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.2
     boost_time: Positive | None = None     # s; None: 1.5 x stall_window
@@ -385,7 +387,8 @@ def guard_params(scenario: Scenario) -> GuardParams:
     c = scenario.controller
     window = c.stall_window if c.stall_window is not None else (120.0 if scenario.units == "atc" else 5.0)
     return GuardParams(law=c.law, lookahead=c.lookahead, margin=c.margin, reaction_time=c.reaction_time,
-                       headings=c.headings, stall_window=window, stall_progress=c.stall_progress,
+                       headings=c.headings, guidance_radius=c.guidance_radius, reciprocal=c.reciprocal,
+                       stall_window=window, stall_progress=c.stall_progress,
                        boost_time=c.boost_time if c.boost_time is not None else 1.5 * window)
 
 
