@@ -85,12 +85,17 @@ class Family:
     first_seed: int = 1
 
 
+CLEAR_START = 60.0   # s: no pair starts predicted within one separation minimum in this time (as the dense family)
+
 FAMILIES: dict[str, Family] = {f.name: f for f in [
-    Family("single20", lambda s: generator.random_sector(20, s, duration=1500.0, name=f"single20_s{s}"), "atc"),
-    Family("single40", lambda s: generator.random_sector(40, s, duration=1500.0, name=f"single40_s{s}"), "atc"),
-    Family("single60", lambda s: generator.random_sector(60, s, duration=1500.0, name=f"single60_s{s}"), "atc"),
+    Family("single20", lambda s: generator.random_sector(20, s, duration=1500.0, name=f"single20_s{s}",
+                                                                 clear_seconds=CLEAR_START), "atc"),
+    Family("single40", lambda s: generator.random_sector(40, s, duration=1500.0, name=f"single40_s{s}",
+                                                                 clear_seconds=CLEAR_START), "atc"),
+    Family("single60", lambda s: generator.random_sector(60, s, duration=1500.0, name=f"single60_s{s}",
+                                                                 clear_seconds=CLEAR_START), "atc"),
     Family("classes3", lambda s: generator.random_sector(40, s, priorities=(1, 2, 3), duration=1500.0,
-                                                         name=f"classes3_s{s}"), "atc"),
+                                                         name=f"classes3_s{s}", clear_seconds=CLEAR_START), "atc"),
     Family("faulty", lambda s: generator.faulty_sector(40, s), "atc"),
     Family("emergency", lambda s: generator.emergency_sector(40, s), "atc"),
     Family("dense200", lambda s: generator.dense_traffic(200, s), "atc"),

@@ -259,6 +259,15 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
     nominal_heading = np.where(env.forward_only, bearing + limit * np.tanh(turn_away / limit), nominal_heading)
     no_gradient = ~(grad[:, 0] ** 2 + grad[:, 1] ** 2 > 0.0)
     nominal_heading = np.where(no_gradient, np.where(distance > 0, bearing, heading), nominal_heading)
+    # a fix inside the turning circle cannot be reached by turning toward it (it would be orbited
+    # for ever): the nominal turns the other way round, which brings it ahead
+    radius_turn = np.abs(speed) / np.maximum(turn_rate_max, 1e-12)
+    side = np.where(control.wrap_angle(nominal_heading - heading) >= 0.0, 1.0, -1.0)   # +1: left (CCW)
+    centre_x = qx - side * radius_turn * np.sin(heading)
+    centre_y = qy + side * radius_turn * np.cos(heading)
+    unreachable = env.forward_only & (world.status[rows] == Status.ACTIVE) & \
+        (np.hypot(target[:, 0] - centre_x, target[:, 1] - centre_y) < 0.95 * radius_turn - world.arrival_radius[rows])
+    nominal_heading = np.where(unreachable, heading - side * (np.pi / 2), nominal_heading)
 
     # --- 2. safety filter ------------------------------------------------------------------------------
     previous = world.command_heading[rows]
@@ -530,16 +539,18 @@ class Simulation:
         sensed = np.flatnonzero(close)
         max_move = float(np.max(np.abs(np.where(moving, u_new, 0.0)), initial=0.0)) * dt
         self._detect_events(ci.take(sensed), cj.take(sensed), dist2_u.take(sensed), max_move, is_controlled, limited)
+        self._check_progress(is_controlled)
         return StepReport(time=world.time, step_index=world.step_index, controlled=int(rows.size),
                           pairs=pairs.size, limited=int(limited.sum()), new_events=len(self.events) - n_events)
 
     def _eligible_candidates(self, ci: np.ndarray, cj: np.ndarray, present: np.ndarray,
                              is_controlled: np.ndarray) -> DirectedCandidates:
-        """Directed candidates (owner controlled, threat present with c_j <= c_i), sorted by owner.
+        """Directed candidates (owner controlled, threat present with c_j <= c_i), sorted by owner;
+        c is the effective class (a stalled aircraft's temporary boost included).
 
         Rebuilt only when the candidates or anybody's class, mode or status changed; a step then
         only masks by distance, which keeps the order (no sort in the step)."""
-        priority = self.world.priority
+        priority = effective_priority(self.world)
         key = self._eligible_key
         if key is None or key[0] is not ci or not (np.array_equal(key[1], priority)
                                                    and np.array_equal(key[2], is_controlled)
@@ -712,6 +723,47 @@ class Simulation:
                                                   demand.tolist())])
             last[due] = t
         self.last_limited = limited
+
+    def _check_progress(self, is_controlled: np.ndarray) -> None:
+        """Liveness: a controlled aircraft that closed less than stall_progress x u_d x window on its
+        fix over the last stall_window seconds is stalled (an orbit, a deadlock, a local minimum).
+        A ``stall`` event is logged and (unicycles always, aircraft with guard.boost_aircraft; an
+        aircraft boosted without warning to the others cost separation in the Monte-Carlo runs) the
+        stalled agent gets temporary right of way for boost_time: its
+        effective class drops just below its own (World.boost_level in (0.5, 0.95), distinct and
+        ordered by row within one instant, so a deadlocked group becomes a strict order: the paper's
+        temporary class reassignment); a ``boost_end`` event when it expires.  Vectorised."""
+        world, guard = self.world, self.config.guard
+        t = world.time
+        flying = is_controlled & (world.status == Status.ACTIVE)
+        distance = np.hypot(world.position[:, 0] - world.target[:, 0], world.position[:, 1] - world.target[:, 1])
+        fresh = flying & np.isnan(world.progress_ref_distance)
+        world.progress_ref_distance[fresh] = distance[fresh]
+        world.progress_ref_time[fresh] = t
+        due = flying & (t - world.progress_ref_time >= guard.stall_window - 1e-9)
+        if due.any():
+            window = t - world.progress_ref_time
+            closed = world.progress_ref_distance - distance
+            stalled = due & (closed < guard.stall_progress * world.desired_speed * window)
+            rows = np.flatnonzero(stalled)
+            if rows.size:
+                world.stall_count[rows] += 1
+                boost = rows[(world.profile[rows] == Profile.UNICYCLE) | guard.boost_aircraft]
+                world.boost_until[boost] = t + guard.boost_time
+                world.boost_level[boost] = 0.5 + 0.45 * (boost.size - np.arange(boost.size)) / max(boost.size, 1)
+                self.log_many("stall", [
+                    {"callsign": callsign, "progress": float(c / (u * w)), "distance_to_go": float(d),
+                     "boost_until": float(u_b) if np.isfinite(u_b) and u_b > t else None,
+                     "effective_priority": float(p - b) if np.isfinite(u_b) and u_b > t else float(p)}
+                    for callsign, c, u, w, d, p, b, u_b in zip(
+                        world.callsign[rows].tolist(), closed[rows].tolist(), world.desired_speed[rows].tolist(),
+                        window[rows].tolist(), distance[rows].tolist(), world.priority[rows].tolist(),
+                        world.boost_level[rows].tolist(), world.boost_until[rows].tolist())])
+            world.progress_ref_distance[due] = distance[due]
+            world.progress_ref_time[due] = t
+        ended = np.flatnonzero((world.boost_until <= t) & (world.boost_until > t - self.config.dt - 1e-9))
+        if ended.size:
+            self.log_many("boost_end", [{"callsign": callsign} for callsign in world.callsign[ended].tolist()])
 
     # ------------------------------------------------------------------ run loop
     def run(self, duration: float, progress: Callable[[float, float], None] | None = None,

@@ -54,8 +54,12 @@ def _place(rng: np.random.Generator, n: int, sample, min_distance: float, tries:
 def random_sector(n: int = 50, seed: int = 1, sector_radius: float = 60.0, sensing_range: float = 20.0,
                   radius: float = 2.5, speed_kt: float = 450.0, speed_spread_kt: float = 30.0,
                   priorities: tuple[int, ...] = (1,), on_arrival: str = "exit", name: str | None = None,
-                  duration: float = 3600.0) -> Scenario:
-    """Entry fixes in the band 0.35..0.9 R_w, exit fixes on the ring at 0.85 R_w, 90..270 deg further round."""
+                  duration: float = 3600.0, clear_seconds: float = 0.0) -> Scenario:
+    """Entry fixes in the band 0.35..0.9 R_w, exit fixes on the ring at 0.85 R_w, 90..270 deg further round.
+
+    clear_seconds > 0: no two aircraft are predicted within one separation minimum (2 radius) of each
+    other within that time flying straight from their entries (an aircraft in such a pair draws a
+    new entry fix), so no encounter starts already lost."""
     rng = np.random.default_rng(seed)
     ring = 0.85 * sector_radius
 
@@ -73,6 +77,24 @@ def random_sector(n: int = 50, seed: int = 1, sector_radius: float = 60.0, sensi
     bearing = np.degrees(np.arctan2(target[:, 0] - start[:, 0], target[:, 1] - start[:, 1])) % 360  # from north
     speed = speed_kt + rng.uniform(-speed_spread_kt, speed_spread_kt, n)
     prio = rng.choice(np.asarray(priorities), n)
+    for _ in range(200 if clear_seconds > 0 else 0):
+        velocity = _atc_velocity(bearing, speed)
+        reach = 3 * radius + 2.0 * (speed_kt + speed_spread_kt) / 3600.0 * clear_seconds
+        pairs = cKDTree(start).query_pairs(reach, output_type="ndarray")
+        bad = pairs[_in_conflict(start[pairs[:, 0]] - start[pairs[:, 1]], velocity[pairs[:, 0]] - velocity[pairs[:, 1]],
+                                 3 * radius, 2 * radius, clear_seconds)] if len(pairs) else pairs
+        if not len(bad):
+            break
+        redo = np.unique(bad[:, 1])
+        keep = np.ones(n, dtype=bool)
+        keep[redo] = False
+        fresh = on_ring(4 * redo.size)
+        dist, _ = cKDTree(start[keep]).query(fresh, k=1)
+        fresh = fresh[dist >= 3 * radius][:redo.size]
+        start[redo[:len(fresh)]] = fresh
+        angle = np.arctan2(start[redo, 1], start[redo, 0]) + math.pi + rng.uniform(-math.pi / 2, math.pi / 2, redo.size)
+        target[redo] = np.column_stack([ring * np.cos(angle), ring * np.sin(angle)])
+        bearing = np.degrees(np.arctan2(target[:, 0] - start[:, 0], target[:, 1] - start[:, 1])) % 360
     aircraft = [dict(callsign=f"RND{i + 1:04d}", x=round(float(start[i, 0]), 3), y=round(float(start[i, 1]), 3),
                      heading=round(float(bearing[i]), 2), speed=round(float(speed[i]), 1), radius=radius,
                      priority=int(prio[i]), target=dict(x=round(float(target[i, 0]), 3), y=round(float(target[i, 1]), 3)),

@@ -136,6 +136,8 @@ class GuardParams:
     stall_window   s over which progress toward the fix is measured for stall detection
     stall_progress a controlled aircraft that closed less than this fraction of u_d * window is stalled
     boost_time     s a stalled aircraft keeps its temporary right of way
+    boost_aircraft also boost stalled aircraft-profile rows (unicycles always are); off by default:
+                   a sudden right of way gives the others no time to react within the envelope
     """
 
     law: str = "envelope"
@@ -145,10 +147,11 @@ class GuardParams:
     headings: int = 24
     guidance_radius: float | None = None
     reciprocal: bool = False
-    guidance_deviation: float = 0.785398   # rad (45 deg)
+    guidance_deviation: float = 3.14159   # rad: no saturation (a saturated nominal lost separation more often)
     stall_window: float = 120.0
     stall_progress: float = 0.2
     boost_time: float = 180.0
+    boost_aircraft: bool = False
 
     def __post_init__(self) -> None:
         problems = []

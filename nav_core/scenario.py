@@ -72,6 +72,7 @@ class ControllerSpec(Strict):
     stall_window: Positive | None = None   # s; None: 120 s (atc), 5 s (unitless)
     stall_progress: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.2
     boost_time: Positive | None = None     # s; None: 1.5 x stall_window
+    boost_aircraft: bool = False           # also give stalled aircraft-profile rows temporary right of way
 
 
 Unlimited = Literal["unlimited"]
@@ -389,7 +390,8 @@ def guard_params(scenario: Scenario) -> GuardParams:
     return GuardParams(law=c.law, lookahead=c.lookahead, margin=c.margin, reaction_time=c.reaction_time,
                        headings=c.headings, guidance_radius=c.guidance_radius, reciprocal=c.reciprocal,
                        stall_window=window, stall_progress=c.stall_progress,
-                       boost_time=c.boost_time if c.boost_time is not None else 1.5 * window)
+                       boost_time=c.boost_time if c.boost_time is not None else 1.5 * window,
+                       boost_aircraft=c.boost_aircraft)
 
 
 def step_config(scenario: Scenario) -> StepConfig:
