@@ -97,6 +97,7 @@ class NFInputs:
     conflict: np.ndarray          # envelope law: the nominal command was predicted to lose separation
 
 
+REPLAN_EVERY = 4    # envelope law: a held resolution is searched afresh every this many steps (staggered by row)
 BLOCK_ROWS = 4096   # rows per block of the field evaluation: keeps a block's pair arrays in cache
 
 
@@ -104,7 +105,9 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
               delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
               sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
               dist2: np.ndarray | None = None, counts: np.ndarray | None = None) -> NFInputs:
-    """u_i and w_i of the controlled rows, by the configured law, with the envelope applied.
+    """u_i and w_i of the controlled rows, with the envelope applied: the envelope law for aircraft
+    rows (``guard.law = "envelope"``, the default), the paper's law for unicycles (always) and for
+    every row with ``guard.law = "paper"``.
 
     rows: world rows of the controlled agents; owner_row: per pair, the owner's index into rows
     (pairs sorted by owner); delta = (dx, dy) = q_i - q_j and radius_sum = r_i + r_j per pair
@@ -119,7 +122,42 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
         dist2 = dx * dx + dy * dy
     if counts is None:
         counts = np.bincount(owner_row, minlength=rows.size)
-    block = _envelope_block if config.guard.law == "envelope" else _paper_block
+    aircraft = world.profile[rows] == Profile.AIRCRAFT
+    if config.guard.law != "envelope" or not aircraft.any():
+        return _blocks(_paper_block, world, rows, owner_row, pairs, (dx, dy), radius_sum, J, sensed_velocity, config,
+                       dist2, counts)
+    if aircraft.all():
+        return _blocks(_envelope_block, world, rows, owner_row, pairs, (dx, dy), radius_sum, J, sensed_velocity,
+                       config, dist2, counts)
+    # mixed profiles: the envelope law for aircraft rows, the paper's for unicycles, then merged
+    parts = []
+    for law_block, mask in ((_envelope_block, aircraft), (_paper_block, ~aircraft)):
+        sub_rows = np.flatnonzero(mask)
+        local = np.full(rows.size, -1, dtype=np.int64)
+        local[sub_rows] = np.arange(sub_rows.size)
+        keep = np.flatnonzero(mask[owner_row])
+        sub_owner = local[owner_row[keep]]
+        slot, width, sub_counts = rows_and_slots(sub_owner, sub_rows.size)
+        sub_pairs = PairList(pairs.owner[keep], pairs.other[keep], slot, width)
+        parts.append((sub_rows, _blocks(law_block, world, rows[sub_rows], sub_owner, sub_pairs, (dx[keep], dy[keep]),
+                                        radius_sum[keep], J[sub_rows], sensed_velocity, config, dist2[keep],
+                                        sub_counts)))
+    merged = {}
+    for name in NFInputs.__dataclass_fields__:
+        first = getattr(parts[0][1], name)
+        out = np.empty((rows.size,) + first.shape[1:], dtype=np.result_type(first, getattr(parts[1][1], name)))
+        for sub_rows, part in parts:
+            out[sub_rows] = getattr(part, name)
+        merged[name] = out
+    return NFInputs(**merged)
+
+
+def _blocks(block, world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
+            delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
+            sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig, dist2: np.ndarray,
+            counts: np.ndarray) -> NFInputs:
+    """One law over its rows, BLOCK_ROWS rows at a time with their contiguous run of pairs."""
+    dx, dy = delta
     bounds = np.searchsorted(owner_row, np.arange(0, rows.size + BLOCK_ROWS, BLOCK_ROWS).clip(max=rows.size))
     parts = []
     for b in range(len(bounds) - 1):
@@ -277,7 +315,8 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
                   & (world.mode.take(pairs.other) == Mode.NORMAL)) if guard.reciprocal else None
     plan = resolve(heading, speed, turn_rate_max, q, nominal_heading, nominal_speed, previous, env, horizon,
                    owner_row, dx, dy, vjx, vjy, radius_sum, guard.margin, guard.headings,
-                   params.workspace_radius, world.radius[rows], reciprocal, world.turn_rate[rows])
+                   params.workspace_radius, world.radius[rows], reciprocal, world.turn_rate[rows],
+                   (rows + world.step_index) % REPLAN_EVERY == 0)
 
     # --- 3. execution: heading error -> turn rate, speed toward the command ---------------------------
     # the heading error left once the present turn rate is rolled out (w roll_time / 2 of it)

@@ -95,6 +95,7 @@ def execute(u_command: np.ndarray, w_command: np.ndarray, previous_speed: np.nda
     if envelope.roll_time > 0:
         roll = w_max * (dt / envelope.roll_time)
         w = np.where(envelope.forward_only, np.clip(w, previous_turn_rate - roll, previous_turn_rate + roll), w)
+        w = np.clip(w, -w_max, w_max)      # the bank limit holds even when the previous rate was above it
     with np.errstate(invalid="ignore"):
         speed_bound = ~(np.abs(u - u_command) <= 1e-12 * scale)     # an infinite demand binds too
         turn_bound = ~(np.abs(w - w_command) <= 1e-12)

@@ -148,8 +148,8 @@ class GuardParams:
     guidance_radius: float | None = None
     reciprocal: bool = False
     guidance_deviation: float = 3.14159   # rad: no saturation (a saturated nominal lost separation more often)
-    stall_window: float = 120.0
-    stall_progress: float = 0.2
+    stall_window: float = 180.0
+    stall_progress: float = 0.05
     boost_time: float = 180.0
     boost_aircraft: bool = False
 

@@ -212,7 +212,7 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
             envelope: RowEnvelope, horizon: np.ndarray, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray,
             vjx: np.ndarray, vjy: np.ndarray, separation: np.ndarray, margin: float, headings: int,
             workspace_radius: float, own_radius: np.ndarray, reciprocal: np.ndarray | None = None,
-            turn_rate_now: np.ndarray | None = None) -> Resolution:
+            turn_rate_now: np.ndarray | None = None, replan_due: np.ndarray | None = None) -> Resolution:
     """Commands (psi_c, V_c) for M rows.  Per row: heading, |speed|, w_max at that speed, position;
     the nominal command from the field; the previous command; the look-ahead.  Per pair (sorted by
     owner_row): delta = q_i - q_j, the threat's sensed velocity, r_i + r_j, and whether the threat
@@ -235,20 +235,30 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     need2 = need * need
     back2 = (separation * (1.0 + margin + RETURN_MARGIN)) ** 2
 
-    # --- first pass: is the nominal command (and the previous one) conflict-free? -------------------
+    # --- first pass: is the nominal command conflict-free?  Is the previous one still? ----------------
     first_heading = np.column_stack([nominal_heading[rows], previous_heading[rows]])
-    first_speed = np.column_stack([nominal_speed[rows], nominal_speed[rows]])
+    first_speed = np.column_stack([nominal_speed[rows], np.abs(speed[rows])])
     own = _own_path(heading, speed, turn_rate_max, first_heading, first_speed, envelope, horizon, rows, turn_rate_now)
     velocity = (np.abs(speed) * np.cos(heading), np.abs(speed) * np.sin(heading))
     d2, _, _ = nearest_approach(own, pair_local, dx, dy, vjx, vjy, back2, reciprocal,
                                 (velocity[0][rows], velocity[1][rows]))
     nominal_ok = np.minimum.reduceat(d2[:, 0] - back2, starts) >= 0.0
-    clear = np.sqrt(d2[:, 0]) - separation
-    out.predicted_clearance[rows] = np.minimum.reduceat(clear, starts)
-    conflicted = rows[~nominal_ok]
+    previous_ok = np.minimum.reduceat(d2[:, 1] - need2, starts) >= 0.0
+    clear = np.sqrt(d2) - separation[:, None]
+    out.predicted_clearance[rows] = np.minimum.reduceat(clear[:, 0], starts)
+    out.conflict[rows[~nominal_ok]] = True
+    # a resolution in progress that still keeps separation is held (commitment; no re-plan needed)
+    # (every replan_due row re-plans anyway, so a held command is improved now and then)
+    hold = ~nominal_ok & previous_ok & ~(replan_due[rows] if replan_due is not None else False)
+    held = rows[hold]
+    out.heading[held] = previous_heading[held]
+    out.speed[held] = np.abs(speed[held])
+    out.predicted_clearance[held] = np.minimum.reduceat(clear[:, 1], starts)[hold]
+    replan = ~nominal_ok & ~hold
+    conflicted = rows[replan]
     if conflicted.size == 0:
         return out
-    out.conflict[conflicted] = True
+    nominal_ok = ~replan                     # below: the rows that need a full search are ~nominal_ok
 
     # --- full search over candidates for the conflicted rows ------------------------------------------
     sub = np.isin(pair_local, np.flatnonzero(~nominal_ok))

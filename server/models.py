@@ -218,6 +218,8 @@ class SimulationState(RunState):
     achieved_rtf: float | None
     lagging: bool
     runner: bool
+    warnings: list[Problem] = Field(default_factory=list, description="what the scenario's sensing range "
+                                         "cannot promise for its envelope (nav_core.feasibility)")
 
 
 class EventsPage(BaseModel):

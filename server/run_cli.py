@@ -16,6 +16,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from nav_core.feasibility import sensing_warnings
 from nav_core.metrics import summary
 from nav_core.scenario import ScenarioError, Units, build_simulation, load_scenario
 from nav_core.state import MODE_NAMES, in_world
@@ -137,6 +138,9 @@ def run_command(args: argparse.Namespace) -> int:
     if args.dt is not None:
         scenario = scenario.model_copy(update={"dt": args.dt})
     duration = args.duration if args.duration is not None else scenario.duration
+    warnings = sensing_warnings(scenario)
+    for warning in warnings:
+        print(f"nfatc run: warning: {warning['field']}: {warning['message']}", file=sys.stderr)
     sim = build_simulation(scenario)
     units = Units(scenario.units)
 
@@ -177,6 +181,7 @@ def run_command(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - start
     result = summary(sim, wall_time=wall, scenario_name=scenario.name, units=units)
     result["units"] = scenario.units
+    result["warnings"] = warnings
     print_summary(result, units)
     if args.json_out:
         try:

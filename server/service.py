@@ -34,6 +34,7 @@ from pydantic import ValidationError
 
 from nav_core.engine import Simulation
 from nav_core.field import field_on_grid
+from nav_core.feasibility import sensing_warnings
 from nav_core.scenario import (MODE_BY_NAME, AircraftSpec, Scenario, ScenarioError, Units, aircraft_rows,
                                build_simulation, parse_scenario, problems_of)
 from nav_core.state import Mode, in_world
@@ -279,6 +280,7 @@ class SimulationService:
     def _install(self, sim: Simulation, scenario: Scenario) -> None:
         self._sim = sim
         self._scenario = scenario
+        self._warnings = sensing_warnings(scenario)
         self._units = Units(scenario.units)
         self._error = None
 
@@ -650,6 +652,7 @@ class SimulationService:
                           "snapshot_ms": stats.snapshot_ms},
             "steps_per_second": stats.steps_per_second if running else None,
             "achieved_rtf": achieved, "lagging": lagging, "runner": self._runner_alive,
+            "warnings": self._warnings,
         }
 
 

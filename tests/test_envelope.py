@@ -1,0 +1,195 @@
+"""The flight envelope and the envelope law: limits that really bind, encounters that resolve.
+
+Unit tests of nav_core.envelope.execute and of the envelope arithmetic, scenario tests of the
+default controller (law: envelope) on the cases issue 7 names (one-sided avoidance of a higher
+class and of a faulty aircraft, equal-class head-on and crossing, symmetric circles, a holding
+scene), and the validation of the per-aircraft envelope.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nav_core.envelope import RowEnvelope, escape_time, execute, required_sensing_range, turn_rate_at
+from nav_core.feasibility import sensing_warnings
+from nav_core.generator import antipodal_circle, crossing_pair, holding_scene
+from nav_core.metrics import run_metrics
+from nav_core.scenario import ScenarioError, build_simulation, load_scenario, parse_scenario
+from nav_core.state import Mode, Status
+
+KT = 1.0 / 3600.0
+G_NM = 9.80665 / 1852.0
+
+
+def _envelope(n: int, bank_deg: float = 25.0, roll: float = 5.0) -> RowEnvelope:
+    return RowEnvelope(speed_min=np.full(n, 180 * KT), speed_max=np.full(n, 560 * KT), accel=np.full(n, 1.0 * KT),
+                       decel=np.full(n, 1.5 * KT), bank=np.full(n, math.radians(bank_deg)),
+                       turn_cap=np.full(n, math.radians(3.0)), forward_only=np.ones(n, dtype=bool),
+                       gravity=G_NM, roll_time=roll)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(150, 600), st.floats(-2000, 2000), st.floats(-1, 1), st.floats(-1, 1), st.floats(0.1, 5))
+def test_execute_keeps_every_limit(speed_kt, command_kt, w_command, w_previous, dt):
+    env = _envelope(1)
+    u0 = np.array([np.clip(speed_kt, 180, 560) * KT])
+    w0 = np.array([w_previous * math.radians(3.0)])
+    out = execute(np.array([command_kt * KT]), np.array([w_command]), u0, w0, env, dt)
+    u, w = out.u[0], out.w[0]
+    assert 180 * KT - 1e-15 <= u <= 560 * KT + 1e-15                                 # speed band
+    assert -1.5 * KT * dt - 1e-15 <= u - u0[0] <= 1.0 * KT * dt + 1e-15             # decel / accel
+    w_max = min(math.radians(3.0), G_NM * math.tan(math.radians(25.0)) / u)        # g tan(bank) / V
+    assert abs(w) <= w_max + 1e-15
+    assert abs(w - w0[0]) <= w_max * dt / 5.0 + 1e-12 or abs(w) == pytest.approx(w_max)   # roll rate
+    assert out.speed_bound[0] == (abs(u - command_kt * KT) > 1e-12 * 560 * KT)
+
+
+def test_bank_limited_turn_rate_matches_the_table():
+    """w = g tan(bank) / V: the envelope notes' table (25 deg: 2.04 deg/s at 250 kt, 0.91 at 560)."""
+    for speed, expected in ((250, 2.04), (350, 1.46), (450, 1.13), (560, 0.91)):
+        rate = turn_rate_at(speed * KT, math.radians(10.0), math.radians(25.0), G_NM)
+        assert math.degrees(rate) == pytest.approx(expected, abs=0.01)
+    assert turn_rate_at(250 * KT, math.radians(1.5), math.radians(25.0), G_NM) == pytest.approx(math.radians(1.5))
+
+
+def test_escape_time_and_sensing_range_arithmetic():
+    """450 kt, 25 deg bank: ~69 s to get 5 nm off the path (the envelope notes), head-on 900 kt
+    closing needs ~17 nm of that plus the separation and the reaction."""
+    rate = turn_rate_at(450 * KT, math.radians(3.0), math.radians(25.0), G_NM)
+    assert escape_time(450 * KT, 5.0, rate) == pytest.approx(69.0, abs=1.5)
+    needed = required_sensing_range(450 * KT, 450 * KT, 5.0, rate, 0.0)
+    assert needed == pytest.approx(0.25 * escape_time(450 * KT, 5.0, rate) + 5.0, rel=1e-9)
+
+
+def _run(scenario, duration=None):
+    sim = build_simulation(scenario)
+    sim.run(duration or scenario.duration, stop_when_done=True)
+    return sim, run_metrics(sim)
+
+
+def _pair(angle_deg: float, priority_b: int, mode_b: str | None = None) -> dict:
+    """A flies east through the origin at t = 400 s; B crosses it there at the same time."""
+    v = 450 * KT
+    theta = math.radians(angle_deg)
+    a = dict(callsign="A", x=-v * 400, y=0.0, heading=90, speed=450, radius=2.5, priority=1,
+             target=dict(x=v * 360, y=0.0), arrival_radius=3, on_arrival="exit")
+    b = dict(callsign="B", x=-v * 400 * math.cos(theta), y=-v * 400 * math.sin(theta),
+             heading=(90 - angle_deg) % 360, speed=450, radius=2.5, priority=priority_b,
+             arrival_radius=3, on_arrival="exit")
+    if mode_b:
+        b["mode"] = mode_b
+    else:
+        b["target"] = dict(x=v * 360 * math.cos(theta), y=v * 360 * math.sin(theta))
+    return dict(name="pair", units="atc", sector_radius=80, sensing_range=20, dt=1.0, duration=1200,
+                limits=dict(speed_min=180, speed_max=560), aircraft=[a, b])
+
+
+@pytest.mark.parametrize("angle", [30, 60, 90, 120, 150, 180])
+@pytest.mark.parametrize("priority_b", [1, 2])
+def test_two_aircraft_resolve_any_crossing_angle(angle, priority_b):
+    """Equal classes (both avoid) and one-sided avoidance (B, class 2, yields to A, who flies straight)."""
+    sim, m = _run(parse_scenario(_pair(angle, priority_b)))
+    assert m["los_controlled"] == 0 and m["min_clearance"] > 0.0
+    assert m["arrivals"] == 2 and m["still_flying"] == 0
+    if priority_b == 2:                       # A has right of way: it never leaves its line
+        a = int(np.flatnonzero(sim.world.callsign == "A")[0])
+        assert sim.world.max_deviation[a] < 1e-6
+
+
+@pytest.mark.parametrize("angle", [45, 90, 135, 180])
+def test_a_faulty_crosser_is_avoided(angle):
+    """A faulty aircraft (class 0, keeps its speed and heading) is avoided by A alone."""
+    data = _pair(angle, 0, mode_b="faulty")
+    data["aircraft"] = data["aircraft"][::-1]
+    sim, m = _run(parse_scenario(data), 900)
+    assert m["los_controlled"] == 0 and m["min_clearance"] > 0.0
+    b = int(np.flatnonzero(sim.world.callsign == "B")[0])
+    assert sim.world.max_deviation[b] < 1e-6                   # the faulty flew straight
+
+
+def test_bundled_faulty_and_emergency_scenarios_keep_separation():
+    for name in ("faulty_intruder", "emergency_reassign"):
+        sim, m = _run(load_scenario(name))
+        assert m["los_controlled"] == 0, name
+        assert m["min_clearance"] > 0.0, name
+
+
+def test_speed_changes_stay_inside_the_envelope():
+    """Every step of a random sector: |du/dt| within 1 kt/s up / 1.5 kt/s down, |w| <= g tan 25 / V."""
+    from nav_core.generator import random_sector
+
+    sim = build_simulation(random_sector(30, seed=4, duration=400))
+    before = sim.world.speed.copy()
+    for _ in range(300):
+        sim.step()
+        w = sim.world
+        flying = (w.status == Status.ACTIVE) & (w.mode == Mode.NORMAL)
+        change = (w.speed - before)[flying] / sim.config.dt
+        assert np.all(change <= 1.0 * KT + 1e-12) and np.all(change >= -1.5 * KT - 1e-12)
+        w_max = np.minimum(math.radians(3.0), G_NM * math.tan(math.radians(25.0)) / w.speed[flying])
+        assert np.all(np.abs(w.turn_rate[flying]) <= w_max + 1e-12)
+        before = w.speed.copy()
+
+
+def test_exact_symmetric_encounters_resolve():
+    """Eight unicycles on an exact antipodal circle (the paper's saddle), twelve aircraft on one,
+    and two aircraft crossing at exactly 90 deg: all arrive, nobody loses separation."""
+    for scenario in (antipodal_circle(8, 0), antipodal_circle(12, 0, units="atc"), crossing_pair(0)):
+        sim, m = _run(scenario)
+        assert m["los_controlled"] == 0, scenario.name
+        assert m["still_flying"] == 0 and m["arrivals"] == len(scenario.aircraft), scenario.name
+
+
+@pytest.mark.xfail(strict=True, reason="known gap (issue 7): unicycles fly the paper's law, which loses "
+                   "separation in the paper's own holding setting with classes; see the safety_mc holding family")
+def test_a_holding_scene_with_classes_keeps_separation():
+    sim, m = _run(holding_scene(30, 2))
+    assert m["los_controlled"] == 0
+    assert m["arrivals"] >= 27
+
+
+def test_a_stalled_aircraft_is_reported():
+    """An aircraft whose fix sits where it cannot progress (a holding obstacle on it) is found
+    stalled: a stall event, stall_count and the metric."""
+    data = dict(name="stall", units="unitless", profile="unicycle", sector_radius=20, sensing_range=3, dt=0.05,
+                duration=30, controller=dict(stall_window=5.0),
+                aircraft=[dict(callsign="A", x=-10, y=0, heading=0, speed=1, radius=0.5, priority=1,
+                               target=dict(x=0, y=0), arrival_radius=0.5),
+                          dict(callsign="OBS", x=0, y=0, speed=0, radius=1.0, priority=0, mode="obstacle")])
+    sim, m = _run(parse_scenario(data))
+    assert any(e["type"] == "stall" and e["callsign"] == "A" for e in sim.events)
+    assert m["stalled"] >= 1
+
+
+def test_per_aircraft_envelope_and_types():
+    base = _pair(90, 1)
+    base["aircraft"][0]["type"] = "AT76"
+    base["aircraft"][0]["speed"] = 260
+    sim = build_simulation(parse_scenario(base))
+    assert sim.world.envelope_speed_max[0] == pytest.approx(280 * KT)
+    assert sim.world.envelope_accel[0] == pytest.approx(0.7 * KT)
+    base["aircraft"][0]["type"] = "B999"
+    with pytest.raises(ScenarioError) as error:
+        parse_scenario(base)
+    assert "type" in str(error.value) and "B999" in str(error.value)
+
+
+def test_sensing_range_warning_names_the_field():
+    data = _pair(180, 2)
+    warnings = sensing_warnings(parse_scenario(data))
+    assert warnings and warnings[0]["field"] == "sensing_range"
+    data["sensing_range"] = 35
+    assert sensing_warnings(parse_scenario(data)) == []
+
+
+def test_the_paper_law_stays_selectable():
+    """controller.law: paper reproduces the paper's law (the stream scenario's crosser weaves)."""
+    scenario = load_scenario("stream_crossing")
+    assert scenario.controller.law == "paper"
+    sim = build_simulation(scenario)
+    assert sim.config.guard.law == "paper"
