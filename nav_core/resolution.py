@@ -34,6 +34,9 @@ from .control import wrap_angle
 from .envelope import RowEnvelope
 
 RIGHT_TURN_PREFERENCE = 0.03     # rad of heading cost a right-hand candidate is spared
+WORST_WEIGHT = 3.0               # the worst single predicted violation counts this much more than the rest
+NOMINAL_WEIGHT = 0.5             # weight of the field's nominal heading against the bearing to the fix
+FINE_OFFSETS = np.radians([-10.0, -5.0, 5.0, 10.0])   # small resolutions, next to the nominal
 TURN_KEEP_ANGLE = 2.618          # rad (150 deg): beyond this a turn keeps its present direction
 SPEED_CHANGE_WEIGHT = 1.0        # cost per unit of |V_c - V_now| / V_nom (no speed flip-flops)
 RIGHT_PASS_BIAS = 0.1            # fraction of r_i + r_j the predicted offset is shifted to pass right
@@ -212,7 +215,8 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
             envelope: RowEnvelope, horizon: np.ndarray, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray,
             vjx: np.ndarray, vjy: np.ndarray, separation: np.ndarray, margin: float, headings: int,
             workspace_radius: float, own_radius: np.ndarray, reciprocal: np.ndarray | None = None,
-            turn_rate_now: np.ndarray | None = None, replan_due: np.ndarray | None = None) -> Resolution:
+            turn_rate_now: np.ndarray | None = None, replan_due: np.ndarray | None = None,
+            bearing: np.ndarray | None = None) -> Resolution:
     """Commands (psi_c, V_c) for M rows.  Per row: heading, |speed|, w_max at that speed, position;
     the nominal command from the field; the previous command; the look-ahead.  Per pair (sorted by
     owner_row): delta = q_i - q_j, the threat's sensed velocity, r_i + r_j, and whether the threat
@@ -268,7 +272,7 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     pair_sub = sub_local[pair_local[sub_pairs]]
     sub_starts = np.searchsorted(pair_sub, np.arange(conflicted.size))
 
-    offsets = np.linspace(-np.pi, np.pi, headings, endpoint=False)
+    offsets = np.concatenate([np.linspace(-np.pi, np.pi, headings, endpoint=False), FINE_OFFSETS])
     nom = nominal_heading[conflicted][:, None]
     grid = nom + offsets[None, :]
     current = heading[conflicted][:, None]
@@ -277,7 +281,7 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     slow = np.maximum(envelope.speed_min[conflicted], 0.0)[:, None]
     fast = envelope.speed_max[conflicted][:, None]
     cand_heading = np.hstack([grid, current, previous, nom, nom, current, current, previous, previous])
-    cand_speed = np.hstack([np.repeat(speed_nom, headings, axis=1), speed_nom, speed_nom, slow, fast, slow, fast,
+    cand_speed = np.hstack([np.repeat(speed_nom, offsets.size, axis=1), speed_nom, speed_nom, slow, fast, slow, fast,
                             slow, fast])
     own = _own_path(heading, speed, turn_rate_max, cand_heading, cand_speed, envelope, horizon, conflicted,
                     turn_rate_now)
@@ -298,6 +302,8 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     feasible = ~np.logical_or.reduceat(violated, sub_starts, axis=0)
 
     deviation = np.abs(wrap_angle(cand_heading - nom))
+    if bearing is not None:      # anchored on the fix too: the field's nominal can swing from step to step
+        deviation = NOMINAL_WEIGHT * deviation + np.abs(wrap_angle(cand_heading - bearing[conflicted][:, None]))
     right = turn_to(cand_heading, current, turn_rate_now[conflicted][:, None]) < -1e-9   # clockwise (to the right)
     cost = deviation + PREVIOUS_COMMAND_WEIGHT * np.abs(wrap_angle(cand_heading - previous)) \
         + SPEED_WEIGHT * np.abs(cand_speed - speed_nom) / np.maximum(speed_nom, 1e-12) \
@@ -317,7 +323,7 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     depth = np.where(inside, np.maximum(need_pairs - np.sqrt(d2_end), 0.0) + np.sqrt(d0)[:, None] - np.sqrt(d2),
                      np.maximum(need_pairs - np.sqrt(d2), 0.0)) / need_pairs
     penalty = np.where(violated, (0.25 + soon) * (0.25 + depth), 0.0)
-    conflict_cost = np.add.reduceat(penalty, sub_starts, axis=0)
+    conflict_cost = np.add.reduceat(penalty, sub_starts, axis=0) + WORST_WEIGHT * np.maximum.reduceat(penalty, sub_starts, axis=0)
     score = cost + CONFLICT_WEIGHT * conflict_cost + np.where(feasible, 0.0, VIOLATION_COST) \
         - ESCAPE_WEIGHT * np.where(feasible, 0.0, np.minimum(end_ratio, 2.0))
     best = np.argmin(score, axis=1)
