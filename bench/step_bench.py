@@ -1,7 +1,9 @@
 """Benchmark of one whole simulation step of nav_core (not a test).
 
-One step = neighbour search (cKDTree + Verlet skin cache) + field (Phi and gradients, twice: real
-and complex step) + control law + integration + event detection, i.e. ``Simulation.step()``.
+One step = neighbour search (cKDTree + Verlet skin cache) + field + control law (the envelope law,
+the aircraft profile's default: field on predicted geometry and the conflict filter) + integration
++ event detection, i.e. ``Simulation.step()``.  A second table times the same worlds with the
+paper's law (``law: paper``) next to the envelope law and prints the ratio.
 
 Worlds are built at constant density (about ``--neighbours`` others within R_s on average), so the
 work per agent should stay constant and the per-step time should grow linearly with N.  Next to the
@@ -44,7 +46,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from nav_core.engine import Simulation
-from nav_core.params import MotionLimits, NFParams, StepConfig
+from nav_core.params import GuardParams, MotionLimits, NFParams, StepConfig
 from nav_core.state import Mode, Profile, World, make_rows
 
 # --------------------------------------------------------------------------- world parameters
@@ -60,6 +62,7 @@ SEED = 20240607
 FULL_NS = (100, 1_000, 10_000, 100_000)
 QUICK_NS = (100, 1_000, 10_000)
 NAIVE_NS = (100, 1_000, 5_000)
+LAW_NS = (1_000, 10_000, 100_000)
 
 TARGET_US_AT_10K = 2.0
 TARGET_RATIO_100K_10K = 12.0
@@ -298,6 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--neighbours", type=float, default=10.0, help="mean others within R_s (density)")
     parser.add_argument("--mixed-priority", action="store_true", help="classes 1..3 at random instead of all 1")
     parser.add_argument("--no-naive", action="store_true", help="skip the all-pairs comparison")
+    parser.add_argument("--no-law-comparison", action="store_true", help="skip envelope law vs paper's law")
     args = parser.parse_args(argv)
 
     ns = QUICK_NS if args.quick else FULL_NS
@@ -350,6 +354,24 @@ def main(argv: list[str] | None = None) -> int:
         agreement = naive_agreement(scenario(NAIVE_NS[1]))
         print(f"agreement: max |q_tree - q_naive| after 5 steps at N={NAIVE_NS[1]}: {agreement:.3g}")
 
+    law_rows = []
+    if not args.no_law_comparison:
+        print("\nthe envelope law (default for aircraft) against the paper's law (law: paper), same worlds")
+        print(f"{'N':>8}  {'paper us':>9}  {'(cpu)':>7}  {'envelope us':>11}  {'(cpu)':>7}  {'envelope/paper':>14}  {'(cpu)':>6}")
+        for n in LAW_NS if not args.quick else LAW_NS[:2]:
+            world = scenario(n)
+            paper = measure(Scenario(world.world, world.config.replace(guard=GuardParams(law="paper")),
+                                     world.workspace_radius), None, **plan(n))
+            envelope = measure(world, None, **plan(n))
+            law_rows.append({"n": n, "paper": paper, "envelope": envelope,
+                             "ratio": envelope["us_per_agent_step"] / paper["us_per_agent_step"],
+                             "ratio_cpu": envelope["cpu_us_per_agent_step"] / paper["cpu_us_per_agent_step"]})
+            print(f"{n:>8}  {paper['us_per_agent_step']:>9.2f}  {paper['cpu_us_per_agent_step']:>7.2f}  "
+                  f"{envelope['us_per_agent_step']:>11.2f}  {envelope['cpu_us_per_agent_step']:>7.2f}  "
+                  f"{law_rows[-1]['ratio']:>14.2f}  {law_rows[-1]['ratio_cpu']:>6.2f}", flush=True)
+            if n not in (1_000, 10_000):
+                scenarios.pop(n, None)
+
     by_n = {row["n"]: row for row in rows}
     both = 100_000 in by_n and 10_000 in by_n
     ratio = by_n[100_000]["step_ms"] / by_n[10_000]["step_ms"] if both else None
@@ -375,13 +397,16 @@ def main(argv: list[str] | None = None) -> int:
               f"from the median CPU times: {ratio_cpu:.2f})")
     else:
         print("  t(100k)/t(10k): not measured (--quick)")
+    for row in law_rows:
+        print(f"  envelope law / paper's law at N={row['n']}: {row['ratio']:.2f} (cpu {row['ratio_cpu']:.2f}; "
+              f"issue 7 target <= 1.5: {'met' if row['ratio'] <= 1.5 else 'NOT met'})")
     if any(row["arrivals"] for row in rows + naive_rows):
         print("  warning: some aircraft arrived during the timed window")
     elapsed = time.perf_counter() - began
     print(f"\ntotal benchmark time {elapsed:.1f} s")
 
     if args.json:
-        result = {"rows": rows, "naive_rows": naive_rows, "ratio_100k_10k": ratio,
+        result = {"rows": rows, "naive_rows": naive_rows, "law_rows": law_rows, "ratio_100k_10k": ratio,
                   "ratio_100k_10k_mean": ratio_mean, "ratio_100k_10k_cpu": ratio_cpu, "targets": targets,
                   "naive_agreement_max_position_diff": agreement,
                   "settings": {"radius": RADIUS, "sensing_radius": SENSING_RADIUS, "desired_speed": DESIRED_SPEED,

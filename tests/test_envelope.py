@@ -85,7 +85,7 @@ def _pair(angle_deg: float, priority_b: int, mode_b: str | None = None) -> dict:
         b["mode"] = mode_b
     else:
         b["target"] = dict(x=v * 360 * math.cos(theta), y=v * 360 * math.sin(theta))
-    return dict(name="pair", units="atc", sector_radius=80, sensing_range=20, dt=1.0, duration=1200,
+    return dict(name="pair", units="atc", sector_radius=80, sensing_range=20, dt=1.0, duration=2400,
                 limits=dict(speed_min=180, speed_max=560), aircraft=[a, b])
 
 
