@@ -17,7 +17,7 @@ import math
 from typing import Any
 
 from .envelope import required_sensing_range, turn_rate_at
-from .scenario import Scenario, Units, aircraft_envelope, motion_limits
+from .scenario import Scenario, Units, aircraft_envelope, guard_params, motion_limits
 
 
 def sensing_warnings(scenario: Scenario) -> list[dict[str, str]]:
@@ -25,7 +25,7 @@ def sensing_warnings(scenario: Scenario) -> list[dict[str, str]]:
     if scenario.units != "atc" or not scenario.aircraft:
         return []
     units, limits = Units(scenario.units), motion_limits(scenario)
-    reaction = scenario.controller.reaction_time
+    reaction = guard_params(scenario).reaction_time
     controlled = [a for a in scenario.aircraft if (a.mode or "normal") == "normal"
                   and (a.profile or scenario.profile) == "aircraft"]
     if not controlled:

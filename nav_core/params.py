@@ -124,7 +124,7 @@ class GuardParams:
     lookahead      s; conflicts are predicted this far ahead (None: from the envelope, the time a
                    90 deg turn takes plus the reaction time, at least 120 s)
     margin         fraction of r_i + r_j added to the separation the filter keeps
-    reaction_time  s; the delay assumed before a commanded manoeuvre starts to bite
+    reaction_time  s added to the look-ahead (scenarios: 10 s for atc, 0 for unitless)
     headings       number of candidate headings the filter weighs (spread over +-180 deg)
     guidance_radius the shaping radius of the field that gives the nominal heading (the paper's
                    formulas with R_s -> this, on predicted geometry); None: 2 x the largest r_i + r_j
@@ -143,7 +143,7 @@ class GuardParams:
     law: str = "envelope"
     lookahead: float | None = None
     margin: float = 0.15
-    reaction_time: float = 10.0
+    reaction_time: float = 0.0
     headings: int = 24
     guidance_radius: float | None = None
     reciprocal: bool = False

@@ -65,7 +65,7 @@ class ControllerSpec(Strict):
     law: Literal["envelope", "paper"] = "envelope"
     lookahead: Positive | None = None      # s; None: from the envelope (90 deg turn + reaction, >= 120 s)
     margin: Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] = 0.15   # fraction of r_i + r_j
-    reaction_time: NonNegative = 10.0      # s
+    reaction_time: NonNegative | None = None   # s; None: 10 (atc), 0 (unitless)
     headings: Annotated[int, Field(ge=4, le=180)] = 24
     guidance_radius: Positive | None = None   # length; None: 2 x the largest r_i + r_j (at most R_s)
     reciprocal: bool = False               # True: equal classes plan to share each conflict half and half
@@ -387,7 +387,8 @@ def motion_limits(scenario: Scenario) -> MotionLimits:
 def guard_params(scenario: Scenario) -> GuardParams:
     c = scenario.controller
     window = c.stall_window if c.stall_window is not None else (180.0 if scenario.units == "atc" else 5.0)
-    return GuardParams(law=c.law, lookahead=c.lookahead, margin=c.margin, reaction_time=c.reaction_time,
+    reaction = c.reaction_time if c.reaction_time is not None else (10.0 if scenario.units == "atc" else 0.0)
+    return GuardParams(law=c.law, lookahead=c.lookahead, margin=c.margin, reaction_time=reaction,
                        headings=c.headings, guidance_radius=c.guidance_radius, reciprocal=c.reciprocal,
                        stall_window=window, stall_progress=c.stall_progress,
                        boost_time=c.boost_time if c.boost_time is not None else 1.5 * window,
