@@ -148,7 +148,7 @@ class GuardParams:
     guidance_radius: float | None = None
     reciprocal: bool = False
     guidance_deviation: float = 3.14159   # rad: no saturation (a saturated nominal lost separation more often)
-    stall_window: float = 180.0
+    stall_window: float = 300.0
     stall_progress: float = 0.05
     boost_time: float = 180.0
     boost_aircraft: bool = False

@@ -69,7 +69,7 @@ class ControllerSpec(Strict):
     headings: Annotated[int, Field(ge=4, le=180)] = 24
     guidance_radius: Positive | None = None   # length; None: 2 x the largest r_i + r_j (at most R_s)
     reciprocal: bool = False               # True: equal classes plan to share each conflict half and half
-    stall_window: Positive | None = None   # s; None: 180 s (atc), 5 s (unitless)
+    stall_window: Positive | None = None   # s; None: 300 s (atc: about one full orbit), 5 s (unitless)
     stall_progress: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.05
     boost_time: Positive | None = None     # s; None: 1.5 x stall_window
     boost_aircraft: bool = False           # also give stalled aircraft-profile rows temporary right of way
@@ -386,7 +386,7 @@ def motion_limits(scenario: Scenario) -> MotionLimits:
 
 def guard_params(scenario: Scenario) -> GuardParams:
     c = scenario.controller
-    window = c.stall_window if c.stall_window is not None else (180.0 if scenario.units == "atc" else 5.0)
+    window = c.stall_window if c.stall_window is not None else (300.0 if scenario.units == "atc" else 5.0)
     reaction = c.reaction_time if c.reaction_time is not None else (10.0 if scenario.units == "atc" else 0.0)
     return GuardParams(law=c.law, lookahead=c.lookahead, margin=c.margin, reaction_time=reaction,
                        headings=c.headings, guidance_radius=c.guidance_radius, reciprocal=c.reciprocal,
