@@ -14,12 +14,20 @@ and the nearest approach of each is exact (closest point of approach, clipped to
 
 Responsibility by class comes from the threat sets: a pair is in i's set iff c_j <= c_i, so a
 lower class takes all of the avoidance against a higher one, equal classes both avoid (each as if
-the other held its course), class 0 avoids nobody.  A candidate is feasible when its predicted
-nearest approach to every threat stays >= (1 + margin) (r_i + r_j) over the look-ahead; the
-feasible candidate nearest the nominal heading wins, with a small preference for the previous
-command (no chatter) and for turning right (the rules of the air; it also breaks exact
-symmetries).  When no candidate is feasible the one with the largest predicted clearance is flown,
-and the row is reported (``conflict`` without ``feasible``).
+the other held its course; ``reciprocal`` lets each plan for half instead), class 0 avoids nobody.
+
+Selection.  First the nominal command (and the previous one) is checked against every close
+threat: a nominal that keeps (1 + margin + RETURN_MARGIN)(r_i + r_j) over the look-ahead is flown;
+else a previous resolution that still keeps (1 + margin)(r_i + r_j) is held (re-planned anyway
+every few steps, ``replan_due``); else every candidate (headings every 360/headings deg around the
+nominal, fine offsets next to it, the present and previous headings, slow and fast variants) is
+scored: distance from the field's nominal and from the bearing to the fix, commitment to the
+previous command, speed changes, a preference for turning right (the rules of the air; it also
+breaks exact symmetries), leaving the sector, and a graded cost for every predicted violation
+(sooner and deeper costs more, the worst one more again).  A conflict-free candidate always beats
+one with a violation; a pair already inside the margin counts as resolved by a candidate that
+opens the distance.  Rows where nothing is conflict-free are reported (``conflict`` without
+``feasible``).
 
 Vectorised over rows x candidates and pairs x candidates; pairs come sorted by owner row.
 """
@@ -42,11 +50,9 @@ SPEED_CHANGE_WEIGHT = 1.0        # cost per unit of |V_c - V_now| / V_nom (no sp
 RIGHT_PASS_BIAS = 0.1            # fraction of r_i + r_j the predicted offset is shifted to pass right
 PREVIOUS_COMMAND_WEIGHT = 1.0    # heading cost per rad away from the previous command (commitment)
 SPEED_WEIGHT = 3.0               # heading-cost rad per unit of |V_c - V_nom| / V_nom (speed is the slow lever)
-INFEASIBLE_CLEARANCE_WEIGHT = 20.0 
 CONFLICT_WEIGHT = 40.0           # cost per unit of urgency-and-depth-weighted predicted violation
 VIOLATION_COST = 5.0             # any predicted violation at all
 ESCAPE_WEIGHT = 2.0             # cost per separation of distance at the end of the look-ahead (gets out of a margin)
-URGENCY_WEIGHT = 100.0           # cost of a predicted violation now (vs at the end of the look-ahead)
 RETURN_MARGIN = 0.1              # extra margin (fraction of r_i + r_j) the nominal needs to be taken back
 BOUNDARY_COST = 2.0              # cost of a candidate whose predicted position leaves the sector
 
@@ -290,8 +296,6 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
                                          (velocity[0][conflicted], velocity[1][conflicted]))
     sep = separation[sub_pairs][:, None]
     clearance = np.sqrt(d2) - sep                                      # predicted nearest approach - r_ij
-    worst_ratio = np.minimum.reduceat(clearance / sep, sub_starts, axis=0)        # in separations
-    first_entry = np.minimum.reduceat(entry, sub_starts, axis=0)      # time the margin is first broken
     end_ratio = np.minimum.reduceat(np.sqrt(d2_end) / sep, sub_starts, axis=0)   # where the look-ahead leaves it
     # a pair already inside the margin cannot be kept out of it: there the candidate must open the
     # distance (no closer than now, and outside the margin by the end of the look-ahead)
