@@ -244,8 +244,24 @@ def problems_of(error: ValidationError) -> list[dict[str, str]]:
         message = item["msg"].removeprefix("Value error, ")
         if item["type"] == "extra_forbidden":
             message = "unknown key"
-        problems.append({"field": _field_name(item["loc"]), "message": message})
-    return problems
+        loc = tuple(part for part in item["loc"] if not _is_union_member(part))
+        field = _field_name(loc)
+        if loc != tuple(item["loc"]):
+            # a value that fits no member of a union (a number or "unlimited"): one problem, not one per member
+            earlier = next((p for p in problems if p.get("union") and p["field"] == field), None)
+            if earlier is not None:
+                earlier["message"] += f", or {message[0].lower()}{message[1:]}"
+                continue
+            problems.append({"field": field, "message": message, "union": True})
+            continue
+        problems.append({"field": field, "message": message})
+    return [{"field": p["field"], "message": p["message"]} for p in problems]
+
+
+def _is_union_member(part: Any) -> bool:
+    """pydantic names the member of a union it tried in the error location (``constrained-float``,
+    ``literal['unlimited']``); no field of the schema is spelt like that."""
+    return isinstance(part, str) and ("[" in part or "-" in part or part in ("float", "int", "str", "bool"))
 
 
 def parse_scenario(data: Any, source: str | None = None) -> Scenario:

@@ -193,3 +193,15 @@ def test_the_paper_law_stays_selectable():
     assert scenario.controller.law == "paper"
     sim = build_simulation(scenario)
     assert sim.config.guard.law == "paper"
+
+
+def test_bad_envelope_values_name_the_field_once():
+    data = _pair(90, 1)
+    data["limits"].update(bank_angle_max=95, acceleration_max="fast")
+    data["controller"] = {"law": "foo"}
+    with pytest.raises(ScenarioError) as error:
+        parse_scenario(data)
+    fields = [p["field"] for p in error.value.problems]
+    assert sorted(fields) == ["controller.law", "limits.acceleration_max", "limits.bank_angle_max"]
+    bank = next(p for p in error.value.problems if p["field"] == "limits.bank_angle_max")
+    assert "80" in bank["message"] and "unlimited" in bank["message"]
