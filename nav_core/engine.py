@@ -316,7 +316,9 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
     plan = resolve(heading, speed, turn_rate_max, q, nominal_heading, nominal_speed, previous, env, horizon,
                    owner_row, dx, dy, vjx, vjy, radius_sum, guard.margin, guard.headings,
                    params.workspace_radius, world.radius[rows], reciprocal, world.turn_rate[rows],
-                   (rows + world.step_index) % REPLAN_EVERY == 0, np.where(env.forward_only, bearing, nominal_heading))
+                   (rows + world.step_index) % REPLAN_EVERY == 0, np.where(env.forward_only, bearing, nominal_heading),
+                   (world.heading.take(pairs.other), np.where(in_world(world), world.speed, 0.0).take(pairs.other),
+                    world.turn_rate.take(pairs.other)))
 
     # --- 3. execution: heading error -> turn rate, speed toward the command ---------------------------
     # the heading error left once the present turn rate is rolled out (w roll_time / 2 of it)

@@ -45,6 +45,7 @@ RIGHT_TURN_PREFERENCE = 0.03     # rad of heading cost a right-hand candidate is
 WORST_WEIGHT = 3.0               # the worst single predicted violation counts this much more than the rest
 NOMINAL_WEIGHT = 0.5             # weight of the field's nominal heading against the bearing to the fix
 FINE_OFFSETS = np.radians([-10.0, -5.0, 5.0, 10.0])   # small resolutions, next to the nominal
+THREAT_TURN_MEMORY = 20.0        # s a threat is predicted to keep its present turn rate
 TURN_KEEP_ANGLE = 2.618          # rad (150 deg): beyond this a turn keeps its present direction
 SPEED_CHANGE_WEIGHT = 1.0        # cost per unit of |V_c - V_now| / V_nom (no speed flip-flops)
 RIGHT_PASS_BIAS = 0.1            # fraction of r_i + r_j the predicted offset is shifted to pass right
@@ -171,14 +172,17 @@ def _segment(rx: np.ndarray, ry: np.ndarray, vx: np.ndarray, vy: np.ndarray, len
 
 def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray, vjx: np.ndarray,
                      vjy: np.ndarray, need2: np.ndarray, reciprocal: np.ndarray | None = None,
-                     velocity: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     velocity: tuple[np.ndarray, np.ndarray] | None = None,
+                     threat_turn: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(P, K) squared nearest predicted distance over the look-ahead for every pair and candidate,
     the predicted time the distance first drops below sqrt(need2) (inf: never within T), and the
     squared distance at the end of the look-ahead.
 
     reciprocal (P,) marks pairs of equal class, where the other aircraft resolves the same conflict
     from its side: each takes half, so own change of path (against holding the present velocity,
-    ``velocity`` per row) counts twice in the relative motion."""
+    ``velocity`` per row) counts twice in the relative motion.  threat_turn = (heading, speed, turn
+    rate) per pair: the threat is predicted along its present turn (else straight)."""
     t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end = own
     o = owner_row
     tm, te, TT = t_mid[o], t_end[o], T[o]
@@ -193,27 +197,51 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
         ex, ey = np.where(twice, 2.0 * ex - vx0 * te, ex), np.where(twice, 2.0 * ey - vy0 * te, ey)
         v3x_own = np.where(twice, 2.0 * v3x_own - vx0, v3x_own)
         v3y_own = np.where(twice, 2.0 * v3y_own - vy0, v3y_own)
-    vx_j, vy_j = vjx[:, None], vjy[:, None]
     r0x, r0y = dx[:, None], dy[:, None]
     n2 = need2[:, None]
+    # the threat's displacement at the phase ends: straight at its sensed velocity, or (threat_turn)
+    # along its present turn for up to THREAT_TURN_MEMORY s, then straight
+    if threat_turn is None:
+        vx_j, vy_j = vjx[:, None], vjy[:, None]
+        j1x, j1y, j2x, j2y, j3x, j3y = vx_j * tm, vy_j * tm, vx_j * te, vy_j * te, vx_j * TT, vy_j * TT
+    else:
+        psi_j, speed_j, w_j = (a[:, None] for a in threat_turn)
+        j1x, j1y = _threat_displacement(psi_j, speed_j, w_j, tm)
+        j2x, j2y = _threat_displacement(psi_j, speed_j, w_j, te)
+        j3x, j3y = _threat_displacement(psi_j, speed_j, w_j, TT)
     with np.errstate(invalid="ignore", divide="ignore"):
         inv1 = np.where(tm > 0, 1.0 / tm, 0.0)
         inv2 = np.where(te > tm, 1.0 / (te - tm), 0.0)
+        inv3 = np.where(TT > te, 1.0 / (TT - te), 0.0)
     # phase 1: chord 0 -> t_mid (roll-in delay and the first half of the turn)
-    best, entry = _segment(r0x, r0y, mx * inv1 - vx_j, my * inv1 - vy_j, tm, n2)
+    best, entry = _segment(r0x, r0y, (mx - j1x) * inv1, (my - j1y) * inv1, tm, n2)
     # phase 2: chord t_mid -> t_end
-    r1x, r1y = r0x + mx - vx_j * tm, r0y + my - vy_j * tm
-    d2, e2 = _segment(r1x, r1y, (ex - mx) * inv2 - vx_j, (ey - my) * inv2 - vy_j, te - tm, n2)
+    r1x, r1y = r0x + mx - j1x, r0y + my - j1y
+    d2, e2 = _segment(r1x, r1y, ((ex - mx) - (j2x - j1x)) * inv2, ((ey - my) - (j2y - j1y)) * inv2, te - tm, n2)
     np.minimum(best, d2, out=best)
     np.minimum(entry, tm + e2, out=entry)
     # phase 3: straight on the new heading t_end -> T
-    r2x, r2y = r0x + ex - vx_j * te, r0y + ey - vy_j * te
-    v3x, v3y = v3x_own - vx_j, v3y_own - vy_j
+    r2x, r2y = r0x + ex - j2x, r0y + ey - j2y
+    v3x, v3y = v3x_own - (j3x - j2x) * inv3, v3y_own - (j3y - j2y) * inv3
     d2, e3 = _segment(r2x, r2y, v3x, v3y, TT - te, n2)
     np.minimum(best, d2, out=best)
     np.minimum(entry, te + e3, out=entry)
     fx, fy = r2x + v3x * (TT - te), r2y + v3y * (TT - te)
     return best, entry, fx * fx + fy * fy
+
+
+def _threat_displacement(heading: np.ndarray, speed: np.ndarray, turn_rate: np.ndarray,
+                         t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where a threat is after t s if it keeps its present turn for THREAT_TURN_MEMORY s at most,
+    then flies straight (exact arc, then line)."""
+    turning_time = np.minimum(t, THREAT_TURN_MEMORY)
+    turning = np.abs(turn_rate) > 1e-9
+    rate = np.where(turning, turn_rate, 1.0)
+    final = heading + turn_rate * turning_time
+    ax = np.where(turning, speed / rate * (np.sin(final) - np.sin(heading)), speed * turning_time * np.cos(heading))
+    ay = np.where(turning, speed / rate * (np.cos(heading) - np.cos(final)), speed * turning_time * np.sin(heading))
+    straight = speed * np.maximum(t - THREAT_TURN_MEMORY, 0.0)
+    return ax + straight * np.cos(final), ay + straight * np.sin(final)
 
 
 def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, position: np.ndarray,
@@ -222,7 +250,8 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
             vjx: np.ndarray, vjy: np.ndarray, separation: np.ndarray, margin: float, headings: int,
             workspace_radius: float, own_radius: np.ndarray, reciprocal: np.ndarray | None = None,
             turn_rate_now: np.ndarray | None = None, replan_due: np.ndarray | None = None,
-            bearing: np.ndarray | None = None) -> Resolution:
+            bearing: np.ndarray | None = None,
+            threat_turn: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Resolution:
     """Commands (psi_c, V_c) for M rows.  Per row: heading, |speed|, w_max at that speed, position;
     the nominal command from the field; the previous command; the look-ahead.  Per pair (sorted by
     owner_row): delta = q_i - q_j, the threat's sensed velocity, r_i + r_j, and whether the threat
@@ -251,7 +280,7 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     own = _own_path(heading, speed, turn_rate_max, first_heading, first_speed, envelope, horizon, rows, turn_rate_now)
     velocity = (np.abs(speed) * np.cos(heading), np.abs(speed) * np.sin(heading))
     d2, _, _ = nearest_approach(own, pair_local, dx, dy, vjx, vjy, back2, reciprocal,
-                                (velocity[0][rows], velocity[1][rows]))
+                                (velocity[0][rows], velocity[1][rows]), threat_turn)
     nominal_ok = np.minimum.reduceat(d2[:, 0] - back2, starts) >= 0.0
     previous_ok = np.minimum.reduceat(d2[:, 1] - need2, starts) >= 0.0
     clear = np.sqrt(d2) - separation[:, None]
@@ -293,7 +322,8 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
                     turn_rate_now)
     d2, entry, d2_end = nearest_approach(own, pair_sub, dx[sub_pairs], dy[sub_pairs], vjx[sub_pairs], vjy[sub_pairs],
                                          need2[sub_pairs], None if reciprocal is None else reciprocal[sub_pairs],
-                                         (velocity[0][conflicted], velocity[1][conflicted]))
+                                         (velocity[0][conflicted], velocity[1][conflicted]),
+                                         None if threat_turn is None else tuple(a[sub_pairs] for a in threat_turn))
     sep = separation[sub_pairs][:, None]
     clearance = np.sqrt(d2) - sep                                      # predicted nearest approach - r_ij
     end_ratio = np.minimum.reduceat(np.sqrt(d2_end) / sep, sub_starts, axis=0)   # where the look-ahead leaves it
