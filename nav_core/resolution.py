@@ -9,8 +9,9 @@ with the envelope: a roll-in delay of roll_time / 2 on the present heading, a tu
 bank-limited rate w_max(V) through wrap(psi_c - psi_i), then straight flight; the speed moves toward
 V_c at the acceleration limit (its mean over the look-ahead is used).  The turn is followed by two
 chords (sagitta < R (1 - cos(turn / 4)), i.e. < 8 % of the turn radius for a 90 deg turn), so each
-of the three phases is a straight relative motion against a threat flying at its sensed velocity,
-and the nearest approach of each is exact (closest point of approach, clipped to the phase).
+of the three phases is a straight relative motion; the threat is predicted along its present turn
+for THREAT_TURN_MEMORY s, then straight, and followed by the chord between its positions at the same
+phase ends.  The nearest approach of each phase is exact (closest point of approach, clipped to it).
 
 Responsibility by class comes from the threat sets: a pair is in i's set iff c_j <= c_i, so a
 lower class takes all of the avoidance against a higher one, equal classes both avoid (each as if
