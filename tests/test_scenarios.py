@@ -33,12 +33,7 @@ def test_the_paper_and_product_scenarios_are_bundled():
             "emergency_reassign", "sector_random_50"} <= set(bundled_scenarios())
 
 
-KNOWN_LOS = {"sector_random_50": "known gap (issue 7): 50 aircraft crossing the middle of a 60-nm sector within the "
-                                  "airliner envelope (1.13 deg/s at 450 kt) still lose separation (2 shallow onsets)"}
-
-
-@pytest.mark.parametrize("name", [pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=KNOWN_LOS[name]))
-                                  if name in KNOWN_LOS else name for name in sorted(bundled_scenarios())])
+@pytest.mark.parametrize("name", sorted(bundled_scenarios()))
 def test_no_loss_of_separation_and_every_controlled_aircraft_arrives_in_time(results, name):
     sim, result = results[name]
     assert result["los_controlled"] == 0, [e for e in sim.events if e["type"] == "loss_of_separation"][:3]
