@@ -277,9 +277,9 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
     vjx, vjy = sensed_velocity[0].take(pairs.other), sensed_velocity[1].take(pairs.other)
     vix, viy = speed * J[:, 0], speed * J[:, 1]
     rvx, rvy = vix.take(owner_row) - vjx, viy.take(owner_row) - vjy        # v_i - v_j
-    pdx, pdy, pdist2 = predicted_offsets(dx, dy, rvx, rvy, horizon.take(owner_row),
-                                         guidance_radius(params, guard, radius_sum), RIGHT_PASS_BIAS * radius_sum)
     guidance = guidance_params(params, guard, radius_sum)
+    pdx, pdy, pdist2 = predicted_offsets(dx, dy, rvx, rvy, horizon.take(owner_row), guidance.sensing_radius,
+                                         RIGHT_PASS_BIAS * radius_sum)
     field = field_kernel_xy(qx, qy, np.ascontiguousarray(target[:, 0]), np.ascontiguousarray(target[:, 1]),
                             world.radius[rows], owner_row, pairs.slot, pairs.width, pdx, pdy, radius_sum, guidance,
                             dist2=pdist2, counts=counts)
@@ -289,8 +289,9 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
     U = control.reference_speed(distance, desired, world.arrival_radius[rows])   # U_i
     holding = world.status[rows] == Status.HOLDING
     nominal_speed = np.clip(np.where(holding, 0.0, U), np.maximum(env.speed_min, 0.0), env.speed_max)
-    # a forward-only aircraft is never guided backwards: the field's turn away from the bearing to
-    # the fix (its choice of side) is kept, saturated at guard.guidance_deviation
+    # the field's turn away from the bearing to the fix (its choice of side) is kept, softly
+    # saturated: limit tanh(turn / limit); the default limit pi only compresses turns near 180 deg
+    # (a 45 deg hard limit lost separation more often)
     bearing = np.arctan2(target[:, 1] - qy, target[:, 0] - qx)
     limit = guard.guidance_deviation
     turn_away = control.wrap_angle(nominal_heading - bearing)

@@ -129,8 +129,8 @@ class GuardParams:
     guidance_radius the shaping radius of the field that gives the nominal heading (the paper's
                    formulas with R_s -> this, on predicted geometry); None: 2 x the largest r_i + r_j
                    in range, at most R_s.  Sensing (who is in the threat set) stays R_s
-    guidance_deviation  rad; aircraft: the nominal heading's turn away from the bearing to the fix
-                   saturates at this (the field picks the side; it never guides an aircraft backwards)
+    guidance_deviation  rad; aircraft: the nominal heading's turn away from the bearing to the fix is
+                   softly saturated, limit tanh(turn / limit) (the field still picks the side)
     reciprocal     equal classes share a conflict: each aircraft plans as if the other takes half
                    (False: each takes all of it, as if the other held its course)
     stall_window   s over which progress toward the fix is measured for stall detection
@@ -147,7 +147,7 @@ class GuardParams:
     headings: int = 24
     guidance_radius: float | None = None
     reciprocal: bool = False
-    guidance_deviation: float = 3.14159   # rad: no saturation (a saturated nominal lost separation more often)
+    guidance_deviation: float = 3.14159   # rad: a soft limit (a 45 deg limit lost separation more often)
     stall_window: float = 300.0
     stall_progress: float = 0.05
     boost_time: float = 180.0
