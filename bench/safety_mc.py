@@ -34,12 +34,15 @@ with each envelope at the same counts and seeds (paired), so it takes about thre
 
 Table per (family, envelope): runs; runs with a LoS involving a controlled aircraft; onsets of such
 LoS (los_controlled); encounters controlled-controlled and controlled-class 0 (re-entries of a pair
-within 120 s are one encounter); deepest intrusion (nm, or units); aircraft found stalled; controlled
+within 120 s are one encounter); how many of those encounters had an escape (nav_core.escape, from
+the run's recorded paths: one manoeuvre within the envelope of the aircraft that had to give way,
+from the moment its task began, clear of the threat alone and clear of all non-yielding traffic); deepest intrusion (nm, or units); aircraft found stalled; controlled
 aircraft still flying at the end; progress and stretch (medians over the aircraft of all runs, with
 metrics' inclusion rules); speed-change p99 and max over the runs (kt/s); share of controlled steps
 with the speed at a band end (at_bound_share); step cost.  One totals row per envelope (deepest
 intrusion and speed changes over the ATC families only).  Then the targets, PASS/FAIL: over every run
-with the default envelope no LoS involving a controlled aircraft, nobody stalled, median progress
+with the default envelope no LoS involving a controlled aircraft, none where an escape existed
+(clear of all non-yielding traffic), nobody stalled, median progress
 >= 0.85, median stretch <= 1.10; in every run with finite rate limits the largest speed change
 within max(acceleration_max, deceleration_max) + 1e-9.
 
@@ -71,6 +74,9 @@ from typing import Any, Callable
 import numpy as np
 
 from nav_core import generator, metrics
+from nav_core.engine import PAIR_KEY
+from nav_core.envelope import row_envelope
+from nav_core.escape import Recorder, judge_encounters
 from nav_core.scenario import Scenario, Units, build_simulation, resolved_limits
 from nav_core.state import in_world
 
@@ -155,6 +161,33 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def _judge(sim, recorder: Recorder) -> list[dict[str, Any]]:
+    """Every LoS encounter involving a controlled aircraft, judged by nav_core.escape: could the
+    aircraft that had to give way have kept separation with one manoeuvre within its envelope,
+    from the threat alone and from all the traffic that would not yield to it?"""
+    table = sim.encounters
+    if table.pair.size == 0:
+        return []
+    rec = recorder.recording(sim.config.dt)
+    first, second = table.pair // PAIR_KEY, table.pair % PAIR_KEY
+    keep = np.flatnonzero(table.kind != 0)                           # not class 0 vs class 0
+    onset = np.clip(np.round((table.start[keep] - rec.t0) / rec.dt).astype(np.int64), 0, rec.position.shape[0] - 1)
+    world = sim.world
+    envelope = row_envelope(world, np.arange(world.size), sim.config.limits)
+    verdict = judge_encounters(rec, first[keep], second[keep], onset, world.radius, envelope,
+                               sim.config.params.sensing_radius)
+    out = []
+    for k in range(verdict.yielder.size):
+        e = keep[verdict.index[k]]
+        out.append({"depth": float(table.depth[e]), "onsets": int(table.onsets[e]), "t": float(table.start[e]),"yielder": str(world.callsign[verdict.yielder[k]]), "threat": str(world.callsign[verdict.threat[k]]),
+                    "one_sided": bool(verdict.one_sided[k]), "start_s": float(verdict.start_step[k] * rec.dt),
+                    "escape_alone": bool(verdict.escape_alone[k]),
+                    "escape_in_traffic": bool(verdict.escape_in_traffic[k]),
+                    "clearance_alone": float(verdict.clearance_alone[k]),
+                    "clearance_in_traffic": float(verdict.clearance_in_traffic[k])})
+    return out
+
+
 def run_one(task: tuple[str, str, str, int]) -> dict[str, Any]:
     """Build, run and summarise one (family, envelope, law, seed); never raises (errors are recorded)."""
     family_name, envelope, law, seed = task
@@ -168,12 +201,17 @@ def run_one(task: tuple[str, str, str, int]) -> dict[str, Any]:
         world_rows = lambda: int(np.count_nonzero(in_world(sim.world)))   # noqa: E731
         first = world_rows()
 
+        recorder = Recorder()
+        recorder.append(sim.world)
+
         def count(_now: float, _end: float) -> None:
             counts.append(world_rows())
+            recorder.append(sim.world)
 
         wall0, cpu0 = time.perf_counter(), time.process_time()
         sim.run(scenario.duration, progress=count, stop_when_done=True)
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+        judged = _judge(sim, recorder)
         steps = int(sim.world.step_index)
         aircraft_steps = first + sum(counts[:-1])        # entities in the world at the start of each step
         result = metrics.summary(sim, wall_time=wall, scenario_name=scenario.name, units=Units(scenario.units))
@@ -193,7 +231,8 @@ def run_one(task: tuple[str, str, str, int]) -> dict[str, Any]:
             deceleration_max=_rate(limits.get("deceleration_max")),
             controlled_steps=int(sum(a.get("controlled_steps", 0) for a in aircraft)),
             metrics=result,
-            progress=[round(float(v), 5) for v in progress], stretch=[round(float(v), 5) for v in stretch])
+            progress=[round(float(v), 5) for v in progress], stretch=[round(float(v), 5) for v in stretch],
+            judged=judged)
     except Exception:   # a bench run must not kill the others
         record["error"] = traceback.format_exc(limit=8)
     return record
@@ -259,6 +298,8 @@ def aggregate(records: list[dict], family: str, envelope: str) -> dict[str, Any]
         "family": family, "envelope": envelope, "runs": len(ok), "errors": len(records) - len(ok),
         "los_runs": sum(1 for v in onsets if v), "los_onsets": _sum(onsets),
         "encounters_cc": _sum(_values(ok, KEY_ENC_CC)), "encounters_c0": _sum(_values(ok, KEY_ENC_C0)),
+        "escapable_alone": sum(1 for r in ok for e in r.get("judged", []) if e["escape_alone"]),
+        "escapable_in_traffic": sum(1 for r in ok for e in r.get("judged", []) if e["escape_in_traffic"]),
         # no LoS anywhere -> 0 (the metric is None when there is no encounter)
         "deepest_intrusion": _max(deepest) if any(v is not None for v in deepest) else (0.0 if unit_runs else None),
         "stalled": _sum(_values(ok, "stalled")), "still_flying": _sum(_values(ok, "still_flying")),
@@ -290,11 +331,12 @@ def build_table(records: list[dict], names: list[str], envelopes: list[str]) -> 
 
 
 COLUMNS = [("family", 16, "s"), ("envelope", 8, "s"), ("runs", 5, "d"), ("los_runs", 7, "d"), ("los_onsets", 6, "d"),
-           ("encounters_cc", 6, "d"), ("encounters_c0", 6, "d"), ("deepest_intrusion", 7, ".2f"),
+           ("encounters_cc", 6, "d"), ("encounters_c0", 6, "d"), ("escapable_alone", 6, "d"),
+           ("escapable_in_traffic", 6, "d"), ("deepest_intrusion", 7, ".2f"),
            ("stalled", 7, "d"), ("still_flying", 6, "d"), ("progress_median", 8, ".3f"),
            ("stretch_median", 7, ".3f"), ("speed_change_p99", 6, ".2f"), ("speed_change_max", 6, ".2f"),
            ("at_bound_share", 6, ".3f"), ("ms_per_step", 7, ".2f"), ("us_per_aircraft_step", 8, ".1f")]
-HEADER = ["family", "envelope", "runs", "LoS-rn", "onset", "enc-cc", "enc-c0", "deepest", "stalled", "flying",
+HEADER = ["family", "envelope", "runs", "LoS-rn", "onset", "enc-cc", "enc-c0", "esc-1", "esc-tr", "deepest", "stalled", "flying",
           "progress", "stretch", "dv-p99", "dv-max", "@bound", "ms/step", "us/ac-st"]
 
 
@@ -322,8 +364,13 @@ def format_table(rows: list[dict]) -> str:
 
 LEGEND = """columns: runs; LoS-rn = runs with a LoS involving a controlled aircraft; onset = onsets of such LoS
   (los_controlled); enc-cc / enc-c0 = LoS encounters controlled-controlled / controlled-class 0 (re-entries
-  within 120 s merged); deepest = deepest intrusion r_i + r_j - |q_i - q_j| (nm; units for unitless families;
-  0 = no LoS); stalled = aircraft found stalled; flying = controlled aircraft still flying at the end;
+  within 120 s merged); esc-1 / esc-tr = of those encounters, how many the aircraft that had to give way
+  could have escaped with one manoeuvre within its envelope (nav_core.escape: a turn through any angle, then
+  hold, at the band floor, present speed or ceiling, flown through the simulation's own execution) from the
+  moment its task began (the threat in sensing range, or the class change that made it non-yielding): from
+  the threat's flown path alone (esc-1), and from the threat plus all the traffic that would not yield to it
+  (esc-tr; for an equal-class pair the better side; that pair's flown path is a proxy); deepest = deepest
+  intrusion r_i + r_j - |q_i - q_j| (nm; units for unitless families; 0 = no LoS); stalled = aircraft found stalled; flying = controlled aircraft still flying at the end;
   progress / stretch = medians over every aircraft of the runs; dv-p99 / dv-max = speed-change |du/dt| p99 and
   max, worst run (kt/s; units/s^2 unitless); @bound = share of controlled steps with the speed at a band end;
   ms/step and us/ac-st = worker CPU time per step and per aircraft-step (entities in the world).
@@ -346,6 +393,10 @@ def checks(records: list[dict], quick: bool, scale: float) -> list[dict]:
         onsets = row["los_onsets"]
         add("default envelope: no LoS involving a controlled aircraft", None if onsets is None else onsets == 0,
             f"{onsets} onsets in {row['los_runs']} of {n} runs")
+        add("default envelope: no LoS where an escape existed (one manoeuvre, clear of all non-yielding traffic)",
+            row["escapable_in_traffic"] == 0,
+            f"{row['escapable_in_traffic']} such encounters ({row['escapable_alone']} escapable from the threat alone) "
+            f"of {(row['encounters_cc'] or 0) + (row['encounters_c0'] or 0)}")
         stalled = row["stalled"]
         add("default envelope: nobody stalled", None if stalled is None else stalled == 0,
             f"{stalled} aircraft found stalled over {n} runs")

@@ -34,7 +34,7 @@ from .field import field_kernel_xy, field_rate
 from .neighbours import DirectedCandidates, NeighbourCache, PairList, directed_candidates, rows_and_slots
 from .envelope import execute, lookahead_time, row_envelope
 from .params import StepConfig
-from .resolution import RIGHT_PASS_BIAS, predicted_offsets, resolve, turn_to
+from .resolution import RIGHT_PASS_BIAS, breach_time, predicted_offsets, resolve, turn_to
 from .state import (MODE_NAMES, Mode, Profile, Status, World, concat, controlled, effective_priority, in_world,
                     resolve_class)
 
@@ -73,6 +73,31 @@ def time_bound(desired_speed: np.ndarray, eps: float) -> np.ndarray:
 
 
 @dataclass
+class FilterPairs:
+    """Pairs the envelope law's safety filter weighs beyond the paper's threat sets (sorted by
+    owner row): the last-resort pairs, a lower-class aircraft still closing on one with right of way."""
+
+    owner_row: np.ndarray     # (Q,) index into the controlled rows
+    other: np.ndarray         # (Q,) world row
+    dx: np.ndarray            # (Q,) q_i - q_j
+    dy: np.ndarray
+    radius_sum: np.ndarray    # (Q,) r_i + r_j
+
+    @property
+    def size(self) -> int:
+        return int(self.owner_row.size)
+
+    def take(self, index: np.ndarray, owner_offset: int = 0) -> "FilterPairs":
+        return FilterPairs(self.owner_row[index] - owner_offset, self.other[index], self.dx[index], self.dy[index],
+                           self.radius_sum[index])
+
+
+def no_filter_pairs() -> FilterPairs:
+    empty = np.zeros(0)
+    return FilterPairs(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), empty, empty, empty)
+
+
+@dataclass
 class NFInputs:
     """The law's quantities for the controlled rows of one step (all (M,) or (M,2)).
 
@@ -104,7 +129,8 @@ BLOCK_ROWS = 4096   # rows per block of the field evaluation: keeps a block's pa
 def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
               delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
               sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
-              dist2: np.ndarray | None = None, counts: np.ndarray | None = None) -> NFInputs:
+              dist2: np.ndarray | None = None, counts: np.ndarray | None = None,
+              extra: FilterPairs | None = None) -> NFInputs:
     """u_i and w_i of the controlled rows, with the envelope applied: the envelope law for aircraft
     rows (``guard.law = "envelope"``, the default), the paper's law for unicycles (always) and for
     every row with ``guard.law = "paper"``.
@@ -112,7 +138,8 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
     rows: world rows of the controlled agents; owner_row: per pair, the owner's index into rows
     (pairs sorted by owner); delta = (dx, dy) = q_i - q_j and radius_sum = r_i + r_j per pair
     (dist2 = |q_i - q_j|^2 and counts = pairs per row if known); J = J_i of the rows;
-    sensed_velocity = (vx, vy) of every world row (last inputs at current headings).
+    sensed_velocity = (vx, vy) of every world row (last inputs at current headings); extra = the
+    envelope filter's last-resort pairs (FilterPairs, owner rows among ``rows``), if any.
 
     The rows are processed in blocks of BLOCK_ROWS with their contiguous run of pairs: the same
     arithmetic, on arrays small enough to stay in cache (a loop over blocks, not over agents).
@@ -122,13 +149,15 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
         dist2 = dx * dx + dy * dy
     if counts is None:
         counts = np.bincount(owner_row, minlength=rows.size)
+    if extra is None:
+        extra = no_filter_pairs()
     aircraft = world.profile[rows] == Profile.AIRCRAFT
     if config.guard.law != "envelope" or not aircraft.any():
         return _blocks(_paper_block, world, rows, owner_row, pairs, (dx, dy), radius_sum, J, sensed_velocity, config,
-                       dist2, counts)
+                       dist2, counts, no_filter_pairs())
     if aircraft.all():
         return _blocks(_envelope_block, world, rows, owner_row, pairs, (dx, dy), radius_sum, J, sensed_velocity,
-                       config, dist2, counts)
+                       config, dist2, counts, extra)
     # mixed profiles: the envelope law for aircraft rows, the paper's for unicycles, then merged
     parts = []
     for law_block, mask in ((_envelope_block, aircraft), (_paper_block, ~aircraft)):
@@ -139,9 +168,12 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
         sub_owner = local[owner_row[keep]]
         slot, width, sub_counts = rows_and_slots(sub_owner, sub_rows.size)
         sub_pairs = PairList(pairs.owner[keep], pairs.other[keep], slot, width)
+        keep_extra = np.flatnonzero(mask[extra.owner_row])
+        sub_extra = extra.take(keep_extra)
+        sub_extra.owner_row = local[sub_extra.owner_row]
         parts.append((sub_rows, _blocks(law_block, world, rows[sub_rows], sub_owner, sub_pairs, (dx[keep], dy[keep]),
                                         radius_sum[keep], J[sub_rows], sensed_velocity, config, dist2[keep],
-                                        sub_counts)))
+                                        sub_counts, sub_extra)))
     merged = {}
     for name in NFInputs.__dataclass_fields__:
         first = getattr(parts[0][1], name)
@@ -155,10 +187,12 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
 def _blocks(block, world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
             delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
             sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig, dist2: np.ndarray,
-            counts: np.ndarray) -> NFInputs:
+            counts: np.ndarray, extra: FilterPairs) -> NFInputs:
     """One law over its rows, BLOCK_ROWS rows at a time with their contiguous run of pairs."""
     dx, dy = delta
-    bounds = np.searchsorted(owner_row, np.arange(0, rows.size + BLOCK_ROWS, BLOCK_ROWS).clip(max=rows.size))
+    edges = np.arange(0, rows.size + BLOCK_ROWS, BLOCK_ROWS).clip(max=rows.size)
+    bounds = np.searchsorted(owner_row, edges)
+    extra_bounds = np.searchsorted(extra.owner_row, edges)
     parts = []
     for b in range(len(bounds) - 1):
         r0, r1 = b * BLOCK_ROWS, min((b + 1) * BLOCK_ROWS, rows.size)
@@ -168,8 +202,10 @@ def _blocks(block, world: World, rows: np.ndarray, owner_row: np.ndarray, pairs:
         block_counts = counts[r0:r1]
         width = int(block_counts.max()) if p1 > p0 else 0
         block_pairs = PairList(pairs.owner[p0:p1], pairs.other[p0:p1], pairs.slot[p0:p1], width)
+        block_extra = extra.take(np.arange(extra_bounds[b], extra_bounds[b + 1]), owner_offset=r0)
         parts.append(block(world, rows[r0:r1], owner_row[p0:p1] - r0, block_pairs, (dx[p0:p1], dy[p0:p1]),
-                           radius_sum[p0:p1], J[r0:r1], sensed_velocity, config, dist2[p0:p1], block_counts))
+                           radius_sum[p0:p1], J[r0:r1], sensed_velocity, config, dist2[p0:p1], block_counts,
+                           block_extra))
     if len(parts) == 1:
         return parts[0]
     return NFInputs(**{name: np.concatenate([getattr(part, name) for part in parts], axis=0)
@@ -202,8 +238,8 @@ def guidance_params(params, guard, radius_sum: np.ndarray):
 def _paper_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
                  delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
                  sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
-                 dist2: np.ndarray, counts: np.ndarray) -> NFInputs:
-    """The paper's law (spec "Control") for one block of rows, then the envelope."""
+                 dist2: np.ndarray, counts: np.ndarray, extra: FilterPairs | None = None) -> NFInputs:
+    """The paper's law (spec "Control") for one block of rows, then the envelope (``extra`` unused)."""
     params = config.params
     position, heading = world.position, world.heading
     q, target = position[rows], world.target[rows]
@@ -251,14 +287,15 @@ def _paper_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: P
 def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
                     delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
                     sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
-                    dist2: np.ndarray, counts: np.ndarray) -> NFInputs:
+                    dist2: np.ndarray, counts: np.ndarray, extra: FilterPairs | None = None) -> NFInputs:
     """The envelope law for one block of rows.
 
     1. Guidance: the paper's Phi_i on predicted relative geometry (each close threat where it will
        be nearest within the look-ahead, delta*_ij); nominal heading = the descent direction of
        Phi_i, nominal speed = U_i (u_di, slowing inside d_i) within the band.
     2. Safety filter (nav_core.resolution): the flyable (heading, speed) nearest the nominal whose
-       predicted nearest approach keeps separation from every close threat.
+       predicted nearest approach keeps separation from every close threat (and from the
+       last-resort pairs in ``extra``: lower classes that have not yielded, GuardParams.last_resort_time).
     3. Execution within the envelope: heading error -> turn rate (bank-limited, roll-rate-limited),
        speed toward the commanded one at the acceleration limits.
     """
@@ -312,14 +349,27 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
     previous = world.command_heading[rows]
     previous = np.where(np.isnan(previous), heading, previous)
     rank = effective_priority(world)
-    reciprocal = (guard.reciprocal & (rank.take(pairs.other) == rank.take(pairs.owner))
-                  & (world.mode.take(pairs.other) == Mode.NORMAL)) if guard.reciprocal else None
+    other, owner = pairs.other, pairs.owner
+    filter_owner_row, filter_dx, filter_dy, filter_sum = owner_row, dx, dy, radius_sum
+    firm = (rank.take(other) < rank.take(owner)) | (world.mode.take(other) != Mode.NORMAL)   # will not yield
+    if extra is not None and extra.size:
+        # the last-resort pairs join the filter (not the field): merged into the owner-sorted order
+        order = np.argsort(np.concatenate([owner_row, extra.owner_row]), kind="stable")
+        filter_owner_row = np.concatenate([owner_row, extra.owner_row])[order]
+        other = np.concatenate([other, extra.other])[order]
+        owner = rows.take(filter_owner_row)
+        filter_dx, filter_dy = np.concatenate([dx, extra.dx])[order], np.concatenate([dy, extra.dy])[order]
+        filter_sum = np.concatenate([radius_sum, extra.radius_sum])[order]
+        firm = np.concatenate([firm, np.zeros(extra.size, dtype=bool)])[order]
+        vjx, vjy = sensed_velocity[0].take(other), sensed_velocity[1].take(other)
+    reciprocal = (guard.reciprocal & (rank.take(other) == rank.take(owner))
+                  & (world.mode.take(other) == Mode.NORMAL)) if guard.reciprocal else None
     plan = resolve(heading, speed, turn_rate_max, q, nominal_heading, nominal_speed, previous, env, horizon,
-                   owner_row, dx, dy, vjx, vjy, radius_sum, guard.margin, guard.headings,
+                   filter_owner_row, filter_dx, filter_dy, vjx, vjy, filter_sum, guard.margin, guard.headings,
                    params.workspace_radius, world.radius[rows], reciprocal, world.turn_rate[rows],
                    (rows + world.step_index) % REPLAN_EVERY == 0, np.where(env.forward_only, bearing, nominal_heading),
-                   (world.heading.take(pairs.other), np.where(in_world(world), world.speed, 0.0).take(pairs.other),
-                    world.turn_rate.take(pairs.other)))
+                   (world.heading.take(other), np.where(in_world(world), world.speed, 0.0).take(other),
+                    world.turn_rate.take(other)), firm)
 
     # --- 3. execution: heading error -> turn rate, speed toward the command ---------------------------
     # the heading error left once the present turn rate is rolled out (w roll_time / 2 of it)
@@ -367,6 +417,8 @@ class Simulation:
     _directed_source: Any = None
     _eligible: Any = None
     _eligible_key: Any = None
+    _last_resort: Any = None
+    last_resort_pairs: int = 0                     # pair-steps in which right of way gave way (last resort)
     last_limit_event: np.ndarray | None = None   # sim time of each aircraft's last limit_binding event
     limit_event_interval: float = 60.0            # at most one limit_binding event per aircraft per this
     _seq: int = 0
@@ -552,9 +604,12 @@ class Simulation:
         at_speed_bound = np.zeros(world.size, dtype=bool)
 
         if rows.size:
+            extra = self._last_resort_pairs(close, dx_u, dy_u, row_of)
+            if extra is not None:
+                self.last_resort_pairs += extra.size
             law = nf_inputs(world, rows, owner_row, pairs, (dx_u.take(pair) * sign, dy_u.take(pair) * sign),
                             world.radius.take(owner) + world.radius.take(other), J_all[rows], sensed_velocity,
-                            self.config, dist2=dist2_u.take(pair), counts=counts)
+                            self.config, dist2=dist2_u.take(pair), counts=counts, extra=extra)
             u_new[rows], w_new[rows] = law.u, law.w
             world.phi[rows] = law.phi
             world.speed_capped_steps[rows] += law.speed_bound
@@ -588,7 +643,8 @@ class Simulation:
     def _eligible_candidates(self, ci: np.ndarray, cj: np.ndarray, present: np.ndarray,
                              is_controlled: np.ndarray) -> DirectedCandidates:
         """Directed candidates (owner controlled, threat present with c_j <= c_i), sorted by owner;
-        c is the effective class (a stalled aircraft's temporary boost included).
+        c is the effective class (a stalled aircraft's temporary boost included).  Alongside, the
+        last-resort candidates (owner a controlled aircraft, other controlled with c_j > c_i).
 
         Rebuilt only when the candidates or anybody's class, mode or status changed; a step then
         only masks by distance, which keeps the order (no sort in the step)."""
@@ -603,8 +659,39 @@ class Simulation:
             dc = self._directed
             keep = is_controlled[dc.owner] & present[dc.other] & (priority[dc.other] <= priority[dc.owner])
             self._eligible = DirectedCandidates(dc.owner[keep], dc.other[keep], dc.pair[keep], dc.sign[keep])
+            lower = is_controlled[dc.owner] & is_controlled[dc.other] & (priority[dc.other] > priority[dc.owner]) \
+                & (self.world.profile[dc.owner] == Profile.AIRCRAFT)
+            self._last_resort = DirectedCandidates(dc.owner[lower], dc.other[lower], dc.pair[lower], dc.sign[lower])
             self._eligible_key = (ci, priority.copy(), is_controlled.copy(), present.copy())
         return self._eligible
+
+    def _last_resort_pairs(self, close: np.ndarray, dx_u: np.ndarray, dy_u: np.ndarray,
+                           row_of: np.ndarray) -> FilterPairs | None:
+        """The last-resort pairs of this step (GuardParams.last_resort_time): an aircraft i and a
+        controlled aircraft j of a lower class (c_j > c_i) within R_s that, at their present
+        velocities, would come within (1 + margin)(r_i + r_j) in less than last_resort_time s
+        (or are inside it already): j has not got out of the way yet.  None when there are none.
+        (Predicting j along the heading it has selected instead, its intent, lost separation
+        7x more often on three-class traffic: a selected heading is not yet a flown path.)"""
+        guard, world = self.config.guard, self.world
+        if guard.law != "envelope" or guard.last_resort_time <= 0 or self._last_resort is None:
+            return None
+        dc = self._last_resort
+        near = np.flatnonzero(close.take(dc.pair))
+        if near.size == 0:
+            return None
+        owner, other, pair, sign = dc.owner.take(near), dc.other.take(near), dc.pair.take(near), dc.sign.take(near)
+        dx, dy = dx_u.take(pair) * sign, dy_u.take(pair) * sign
+        vx, vy = world.speed * np.cos(world.heading), world.speed * np.sin(world.heading)
+        rvx, rvy = vx.take(owner) - vx.take(other), vy.take(owner) - vy.take(other)
+        radius_sum = world.radius.take(owner) + world.radius.take(other)
+        need = (1.0 + guard.margin) * radius_sum
+        _, entry = breach_time(dx, dy, rvx, rvy, np.full(dx.shape, guard.last_resort_time), need * need)
+        imminent = np.flatnonzero(np.isfinite(entry))
+        if imminent.size == 0:
+            return None
+        return FilterPairs(row_of.take(owner.take(imminent)), other.take(imminent), dx.take(imminent),
+                           dy.take(imminent), radius_sum.take(imminent))
 
     def _fold_clearance(self, ci: np.ndarray, cj: np.ndarray, clearance: np.ndarray,
                         is_controlled: np.ndarray) -> None:

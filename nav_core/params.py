@@ -9,6 +9,8 @@ radians); nothing here knows about files or units of display.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -138,6 +140,12 @@ class GuardParams:
     boost_time     s a stalled aircraft keeps its temporary right of way
     boost_aircraft also boost stalled aircraft-profile rows (unicycles always are); off by default:
                    a sudden right of way gives the others no time to react within the envelope
+    last_resort_time  s; envelope law: an aircraft with right of way still avoids a controlled
+                   aircraft of a lower class (higher number) once, at their present velocities, they
+                   would breach the filter's separation within this time, i.e. when the one that
+                   should have yielded has not (the rules of the air: right of way never relieves
+                   anyone of avoiding a collision).  Only in the safety filter: the field and its
+                   threat sets stay the paper's.  Class 0 never manoeuvres.  0: strict priority
     """
 
     law: str = "envelope"
@@ -152,6 +160,7 @@ class GuardParams:
     stall_progress: float = 0.05
     boost_time: float = 180.0
     boost_aircraft: bool = False
+    last_resort_time: float = 0.0
 
     def __post_init__(self) -> None:
         problems = []
@@ -173,6 +182,8 @@ class GuardParams:
             problems.append("stall_window must be > 0")
         if not 0 < self.stall_progress < 1:
             problems.append("stall_progress must be in (0, 1)")
+        if not 0 <= self.last_resort_time < math.inf:
+            problems.append("last_resort_time must be >= 0 and finite")
         if not self.boost_time > 0:
             problems.append("boost_time must be > 0")
         if problems:

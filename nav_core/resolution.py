@@ -16,13 +16,19 @@ phase ends.  The nearest approach of each phase is exact (closest point of appro
 Responsibility by class comes from the threat sets: a pair is in i's set iff c_j <= c_i, so a
 lower class takes all of the avoidance against a higher one, equal classes both avoid (each as if
 the other held its course; ``reciprocal`` lets each plan for half instead), class 0 avoids nobody.
+A threat that will not yield (a higher class, class 0: ``firm``) weighs more in the violation
+cost than an equal class that also avoids.  Beyond the threat sets, the engine hands the filter
+(never the field) the last-resort pairs: a lower class that, at present velocities, would breach
+the margin within GuardParams.last_resort_time s has not got out of the way, and the aircraft with
+right of way then avoids it too (the rules of the air; on three-class traffic this cut LoS from
+151 to 9 in 12 runs).
 
 Selection.  First the nominal command (and the previous one) is checked against every close
 threat: a nominal that keeps (1 + margin + RETURN_MARGIN)(r_i + r_j) over the look-ahead is flown;
 else a previous resolution that still keeps (1 + margin)(r_i + r_j) is held (re-planned anyway
 every few steps, ``replan_due``); else every candidate (headings every 360/headings deg around the
-nominal, fine offsets next to it, the present and previous headings, slow and fast variants) is
-scored: distance from the field's nominal and from the bearing to the fix, commitment to the
+nominal and fine offsets next to it, each at the nominal speed, the band floor and the ceiling;
+the present and previous headings with slow and fast variants) is scored: distance from the field's nominal and from the bearing to the fix, commitment to the
 previous command, speed changes, a preference for turning right (the rules of the air; it also
 breaks exact symmetries), leaving the sector, and a graded cost for every predicted violation
 (sooner and deeper costs more, the worst one more again).  A conflict-free candidate always beats
@@ -56,6 +62,8 @@ CONFLICT_WEIGHT = 40.0           # cost per unit of urgency-and-depth-weighted p
 VIOLATION_COST = 5.0             # any predicted violation at all
 ESCAPE_WEIGHT = 2.0             # cost per separation of distance at the end of the look-ahead (gets out of a margin)
 RETURN_MARGIN = 0.1              # extra margin (fraction of r_i + r_j) the nominal needs to be taken back
+FIRM_WEIGHT = 3.0                # a violation against a threat that will not yield (higher class, class 0) weighs this much more
+FIRM_VIOLATION_COST = 10.0       # any predicted violation against such a threat
 BOUNDARY_COST = 2.0              # cost of a candidate whose predicted position leaves the sector
 
 
@@ -154,8 +162,8 @@ def _own_path(heading: np.ndarray, speed: np.ndarray, turn_rate: np.ndarray, can
     return t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end
 
 
-def _segment(rx: np.ndarray, ry: np.ndarray, vx: np.ndarray, vy: np.ndarray, length: np.ndarray,
-             need2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def breach_time(rx: np.ndarray, ry: np.ndarray, vx: np.ndarray, vy: np.ndarray, length: np.ndarray,
+                need2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One straight phase r(s) = r + v s, s in [0, length]: min |r(s)|^2 (closest point of approach)
     and the first s with |r(s)|^2 < need2 (inf if none; 0 if already inside)."""
     vv = vx * vx + vy * vy
@@ -215,16 +223,16 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
         inv2 = np.where(te > tm, 1.0 / (te - tm), 0.0)
         inv3 = np.where(TT > te, 1.0 / (TT - te), 0.0)
     # phase 1: chord 0 -> t_mid (roll-in delay and the first half of the turn)
-    best, entry = _segment(r0x, r0y, (mx - j1x) * inv1, (my - j1y) * inv1, tm, n2)
+    best, entry = breach_time(r0x, r0y, (mx - j1x) * inv1, (my - j1y) * inv1, tm, n2)
     # phase 2: chord t_mid -> t_end
     r1x, r1y = r0x + mx - j1x, r0y + my - j1y
-    d2, e2 = _segment(r1x, r1y, ((ex - mx) - (j2x - j1x)) * inv2, ((ey - my) - (j2y - j1y)) * inv2, te - tm, n2)
+    d2, e2 = breach_time(r1x, r1y, ((ex - mx) - (j2x - j1x)) * inv2, ((ey - my) - (j2y - j1y)) * inv2, te - tm, n2)
     np.minimum(best, d2, out=best)
     np.minimum(entry, tm + e2, out=entry)
     # phase 3: straight on the new heading t_end -> T
     r2x, r2y = r0x + ex - j2x, r0y + ey - j2y
     v3x, v3y = v3x_own - (j3x - j2x) * inv3, v3y_own - (j3y - j2y) * inv3
-    d2, e3 = _segment(r2x, r2y, v3x, v3y, TT - te, n2)
+    d2, e3 = breach_time(r2x, r2y, v3x, v3y, TT - te, n2)
     np.minimum(best, d2, out=best)
     np.minimum(entry, te + e3, out=entry)
     fx, fy = r2x + v3x * (TT - te), r2y + v3y * (TT - te)
@@ -252,7 +260,8 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
             workspace_radius: float, own_radius: np.ndarray, reciprocal: np.ndarray | None = None,
             turn_rate_now: np.ndarray | None = None, replan_due: np.ndarray | None = None,
             bearing: np.ndarray | None = None,
-            threat_turn: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Resolution:
+            threat_turn: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+            firm: np.ndarray | None = None) -> Resolution:
     """Commands (psi_c, V_c) for M rows.  Per row: heading, |speed|, w_max at that speed, position;
     the nominal command from the field; the previous command; the look-ahead.  Per pair (sorted by
     owner_row): delta = q_i - q_j, the threat's sensed velocity, r_i + r_j, and whether the threat
@@ -316,8 +325,13 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     speed_nom = nominal_speed[conflicted][:, None]
     slow = np.maximum(envelope.speed_min[conflicted], 0.0)[:, None]
     fast = envelope.speed_max[conflicted][:, None]
-    cand_heading = np.hstack([grid, current, previous, nom, nom, current, current, previous, previous])
-    cand_speed = np.hstack([np.repeat(speed_nom, offsets.size, axis=1), speed_nom, speed_nom, slow, fast, slow, fast,
+    # every heading at the nominal speed, at the band's floor and at its ceiling (the escapes from a
+    # threat that does not yield are often a wide turn at a band end; every other heading only:
+    # twice the LoS on mixed-class, faulty and emergency traffic)
+    n_off = offsets.size
+    cand_heading = np.hstack([grid, grid, grid, current, previous, nom, nom, current, current, previous, previous])
+    cand_speed = np.hstack([np.repeat(speed_nom, n_off, axis=1), np.repeat(slow, n_off, axis=1),
+                            np.repeat(fast, n_off, axis=1), speed_nom, speed_nom, slow, fast, slow, fast,
                             slow, fast])
     own = _own_path(heading, speed, turn_rate_max, cand_heading, cand_speed, envelope, horizon, conflicted,
                     turn_rate_now)
@@ -358,6 +372,11 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     depth = np.where(inside, np.maximum(need_pairs - np.sqrt(d2_end), 0.0) + np.sqrt(d0)[:, None] - np.sqrt(d2),
                      np.maximum(need_pairs - np.sqrt(d2), 0.0)) / need_pairs
     penalty = np.where(violated, (0.25 + soon) * (0.25 + depth), 0.0)
+    if firm is not None:
+        firm_pairs = firm[sub_pairs][:, None]
+        penalty = penalty * np.where(firm_pairs, FIRM_WEIGHT, 1.0)
+        firm_violated = np.logical_or.reduceat(violated & firm_pairs, sub_starts, axis=0)
+        cost = cost + FIRM_VIOLATION_COST * firm_violated
     conflict_cost = np.add.reduceat(penalty, sub_starts, axis=0) + WORST_WEIGHT * np.maximum.reduceat(penalty, sub_starts, axis=0)
     score = cost + CONFLICT_WEIGHT * conflict_cost + np.where(feasible, 0.0, VIOLATION_COST) \
         - ESCAPE_WEIGHT * np.where(feasible, 0.0, np.minimum(end_ratio, 2.0))

@@ -73,6 +73,9 @@ class ControllerSpec(Strict):
     stall_progress: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.05
     boost_time: Positive | None = None     # s; None: 1.5 x stall_window
     boost_aircraft: bool = False           # also give stalled aircraft-profile rows temporary right of way
+    # s; an aircraft with right of way avoids a lower class that has not yielded within this time
+    # of a breach (envelope law, filter only); None: 90 s (atc), 0 (unitless); 0: strict priority
+    last_resort_time: Annotated[float, Field(ge=0, le=600, allow_inf_nan=False)] | None = None
 
 
 Unlimited = Literal["unlimited"]
@@ -400,6 +403,10 @@ def motion_limits(scenario: Scenario) -> MotionLimits:
                         roll_time=float(lim["roll_time"]))
 
 
+LAST_RESORT_ATC = 90.0   # s: measured on three-class traffic (bench/safety_mc.py): 0 s 151 LoS in 12 runs,
+                         # 60 s 24, 90 s 9; class 1 still flies the most direct paths (stretch 1.09 vs 1.46)
+
+
 def guard_params(scenario: Scenario) -> GuardParams:
     c = scenario.controller
     window = c.stall_window if c.stall_window is not None else (300.0 if scenario.units == "atc" else 5.0)
@@ -408,7 +415,9 @@ def guard_params(scenario: Scenario) -> GuardParams:
                        headings=c.headings, guidance_radius=c.guidance_radius, reciprocal=c.reciprocal,
                        stall_window=window, stall_progress=c.stall_progress,
                        boost_time=c.boost_time if c.boost_time is not None else 1.5 * window,
-                       boost_aircraft=c.boost_aircraft)
+                       boost_aircraft=c.boost_aircraft,
+                       last_resort_time=(LAST_RESORT_ATC if scenario.units == "atc" else 0.0)
+                       if c.last_resort_time is None else c.last_resort_time)
 
 
 def step_config(scenario: Scenario) -> StepConfig:

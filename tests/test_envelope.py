@@ -92,11 +92,26 @@ def _pair(angle_deg: float, priority_b: int, mode_b: str | None = None) -> dict:
 @pytest.mark.parametrize("angle", [30, 60, 90, 120, 150, 180])
 @pytest.mark.parametrize("priority_b", [1, 2])
 def test_two_aircraft_resolve_any_crossing_angle(angle, priority_b):
-    """Equal classes (both avoid) and one-sided avoidance (B, class 2, yields to A, who flies straight)."""
+    """Equal classes (both avoid) and one-sided avoidance (B, class 2, yields to A)."""
     sim, m = _run(parse_scenario(_pair(angle, priority_b)))
     assert m["los_controlled"] == 0 and m["min_clearance"] > 0.0
     assert m["arrivals"] == 2 and m["still_flying"] == 0
-    if priority_b == 2:                       # A has right of way: it never leaves its line
+    if priority_b == 2:
+        # A has right of way: B does the avoiding; A corrects by well under a mile only in the
+        # last-resort window (a head-on seen at 20 nm is too late for B alone at 450 kt)
+        a, b = (int(np.flatnonzero(sim.world.callsign == c)[0]) for c in "AB")
+        assert sim.world.max_deviation[a] < 0.6
+        assert sim.world.max_deviation[b] > 10.0 * sim.world.max_deviation[a]
+
+
+def test_strict_priority_keeps_the_right_of_way_aircraft_on_its_line():
+    """last_resort_time 0: the paper's strict priority; the class-1 aircraft never leaves its line
+    and the class-2 one still resolves every crossing of this geometry alone."""
+    for angle in (60, 120, 180):
+        scenario = _pair(angle, 2)
+        scenario["controller"] = {"last_resort_time": 0}
+        sim, m = _run(parse_scenario(scenario))
+        assert m["los_controlled"] == 0 and sim.last_resort_pairs == 0
         a = int(np.flatnonzero(sim.world.callsign == "A")[0])
         assert sim.world.max_deviation[a] < 1e-6
 
