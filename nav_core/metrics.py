@@ -199,7 +199,9 @@ def run_metrics(sim: Simulation, units: Units | None = None) -> dict[str, Any]:
     PROGRESS_MIN_FLOWN_TIME s or arrived; ``stretch_median`` / ``stretch_p95`` and ``delay_median`` /
     ``delay_max`` (s) over arrived controlled aircraft; ``at_bound_share``: steps at a bound / steps
     flown under control, over all aircraft; ``speed_change_p50`` / ``_p99`` / ``_max`` in
-    ``speed_change_unit``; ``max_speed_demand``: largest |u_law| / u_d, "inf" if unbounded."""
+    ``speed_change_unit``; ``max_speed_demand``: largest |u_law| / u_d, "inf" if unbounded.
+    Priority: ``last_resort_pair_steps``: pair-steps in which an aircraft with right of way also
+    avoided a lower class that had not got out of its way (GuardParams.last_resort_time)."""
     w = sim.world
     bound = sim.bound
     figures = flight_figures(sim)
@@ -242,6 +244,7 @@ def run_metrics(sim: Simulation, units: Units | None = None) -> dict[str, Any]:
         "stalled": int(np.count_nonzero(w.stall_count)),
         "stuck": int(still_flying.sum()),
         "boundary_violations": int(sim.boundary_violations),
+        "last_resort_pair_steps": int(sim.last_resort_pairs),
     }
 
 

@@ -242,15 +242,24 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
 def _threat_displacement(heading: np.ndarray, speed: np.ndarray, turn_rate: np.ndarray,
                          t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Where a threat is after t s if it keeps its present turn for THREAT_TURN_MEMORY s at most,
-    then flies straight (exact arc, then line)."""
-    turning_time = np.minimum(t, THREAT_TURN_MEMORY)
-    turning = np.abs(turn_rate) > 1e-9
-    rate = np.where(turning, turn_rate, 1.0)
-    final = heading + turn_rate * turning_time
-    ax = np.where(turning, speed / rate * (np.sin(final) - np.sin(heading)), speed * turning_time * np.cos(heading))
-    ay = np.where(turning, speed / rate * (np.cos(heading) - np.cos(final)), speed * turning_time * np.sin(heading))
-    straight = speed * np.maximum(t - THREAT_TURN_MEMORY, 0.0)
-    return ax + straight * np.cos(final), ay + straight * np.sin(final)
+    then flies straight (exact arc, then line).  heading, speed, turn_rate (P, 1), t (P, K); the
+    trigonometry of the arc only for the pairs whose threat is turning."""
+    shape = np.broadcast_shapes(heading.shape, t.shape)
+    cos_h, sin_h = np.cos(heading), np.sin(heading)
+    travelled = speed * t
+    x = np.broadcast_to(travelled * cos_h, shape).copy()      # straight flyers: v t
+    y = np.broadcast_to(travelled * sin_h, shape).copy()
+    turning = np.flatnonzero(np.abs(turn_rate[:, 0]) > 1e-9)
+    if turning.size:
+        h, v, w = heading[turning], speed[turning], turn_rate[turning]
+        tk = np.broadcast_to(t, shape)[turning]
+        final = h + w * np.minimum(tk, THREAT_TURN_MEMORY)
+        sin_f, cos_f = np.sin(final), np.cos(final)
+        straight = v * np.maximum(tk - THREAT_TURN_MEMORY, 0.0)
+        radius = v / w
+        x[turning] = radius * (sin_f - sin_h[turning]) + straight * cos_f
+        y[turning] = radius * (cos_h[turning] - cos_f) + straight * sin_f
+    return x, y
 
 
 def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, position: np.ndarray,
@@ -318,73 +327,110 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     sub_starts = np.searchsorted(pair_sub, np.arange(conflicted.size))
 
     offsets = np.concatenate([np.linspace(-np.pi, np.pi, headings, endpoint=False), FINE_OFFSETS])
-    nom = nominal_heading[conflicted][:, None]
-    grid = nom + offsets[None, :]
+    nom_all = nominal_heading[:, None]
+    bearing_all = None if bearing is None else bearing[:, None]
+
+    def score(sel: np.ndarray, cand_heading: np.ndarray, cand_speed: np.ndarray):
+        """Score the candidates (len(sel) x K) of the search rows ``sel`` (indices into conflicted):
+        (score, feasible, per-pair clearance, pair order) for each candidate."""
+        rows_sel = conflicted[sel]
+        if sel.size == conflicted.size:
+            pairs_sel, local_sel, starts_sel = sub_pairs, pair_sub, sub_starts
+        else:
+            keep = np.flatnonzero(np.isin(pair_sub, sel))
+            remap = np.full(conflicted.size, -1, dtype=np.int64)
+            remap[sel] = np.arange(sel.size)
+            pairs_sel, local_sel = sub_pairs[keep], remap[pair_sub[keep]]
+            starts_sel = np.searchsorted(local_sel, np.arange(sel.size))
+        current = heading[rows_sel][:, None]
+        previous = previous_heading[rows_sel][:, None]
+        speed_nom = nominal_speed[rows_sel][:, None]
+        nom = nom_all[rows_sel]
+        own = _own_path(heading, speed, turn_rate_max, cand_heading, cand_speed, envelope, horizon, rows_sel,
+                        turn_rate_now)
+        d2, entry, d2_end = nearest_approach(
+            own, local_sel, dx[pairs_sel], dy[pairs_sel], vjx[pairs_sel], vjy[pairs_sel], need2[pairs_sel],
+            None if reciprocal is None else reciprocal[pairs_sel], (velocity[0][rows_sel], velocity[1][rows_sel]),
+            None if threat_turn is None else tuple(a[pairs_sel] for a in threat_turn))
+        sep = separation[pairs_sel][:, None]
+        clearance = np.sqrt(d2) - sep                                      # predicted nearest approach - r_ij
+        end_ratio = np.minimum.reduceat(np.sqrt(d2_end) / sep, starts_sel, axis=0)   # where the look-ahead leaves it
+        # a pair already inside the margin cannot be kept out of it: there the candidate must open the
+        # distance (no closer than now, and outside the margin by the end of the look-ahead)
+        d0 = dx[pairs_sel] ** 2 + dy[pairs_sel] ** 2
+        need_pairs = need[pairs_sel][:, None]
+        inside = (d0 < need2[pairs_sel])[:, None]
+        violated = np.where(inside, (d2_end < need_pairs ** 2) | (d2 < d0[:, None] * (1.0 - 1e-6)), np.isfinite(entry))
+        feasible = ~np.logical_or.reduceat(violated, starts_sel, axis=0)
+
+        deviation = np.abs(wrap_angle(cand_heading - nom))
+        if bearing_all is not None:   # anchored on the fix too: the field's nominal can swing from step to step
+            deviation = NOMINAL_WEIGHT * deviation + np.abs(wrap_angle(cand_heading - bearing_all[rows_sel]))
+        right = turn_to(cand_heading, current, turn_rate_now[rows_sel][:, None]) < -1e-9   # clockwise (to the right)
+        cost = deviation + PREVIOUS_COMMAND_WEIGHT * np.abs(wrap_angle(cand_heading - previous)) \
+            + SPEED_WEIGHT * np.abs(cand_speed - speed_nom) / np.maximum(speed_nom, 1e-12) \
+            + SPEED_CHANGE_WEIGHT * np.abs(cand_speed - np.abs(speed[rows_sel])[:, None]) / np.maximum(speed_nom, 1e-12) \
+            - RIGHT_TURN_PREFERENCE * right
+        # keep inside the sector: the predicted position at the end of the look-ahead
+        t_mid, t_end, T, _, (end_x, end_y), mean_speed, psi_end = own
+        fx = position[rows_sel, 0][:, None] + end_x + mean_speed * (T - t_end) * np.cos(psi_end)
+        fy = position[rows_sel, 1][:, None] + end_y + mean_speed * (T - t_end) * np.sin(psi_end)
+        outside = np.hypot(fx, fy) + own_radius[rows_sel][:, None] > workspace_radius
+        cost = cost + BOUNDARY_COST * outside
+        # every predicted violation costs, the more the sooner and the deeper it is (a conflict far in
+        # the look-ahead may still be resolved later, or by the other aircraft); a conflict-free
+        # candidate always beats one with a violation
+        T_pairs = horizon[rows_sel][local_sel][:, None]
+        soon = np.where(inside, 1.0, 1.0 - np.minimum(entry, T_pairs) / T_pairs)
+        depth = np.where(inside, np.maximum(need_pairs - np.sqrt(d2_end), 0.0) + np.sqrt(d0)[:, None] - np.sqrt(d2),
+                         np.maximum(need_pairs - np.sqrt(d2), 0.0)) / need_pairs
+        penalty = np.where(violated, (0.25 + soon) * (0.25 + depth), 0.0)
+        if firm is not None:
+            firm_pairs = firm[pairs_sel][:, None]
+            penalty = penalty * np.where(firm_pairs, FIRM_WEIGHT, 1.0)
+            firm_violated = np.logical_or.reduceat(violated & firm_pairs, starts_sel, axis=0)
+            cost = cost + FIRM_VIOLATION_COST * firm_violated
+        conflict_cost = np.add.reduceat(penalty, starts_sel, axis=0) \
+            + WORST_WEIGHT * np.maximum.reduceat(penalty, starts_sel, axis=0)
+        total = cost + CONFLICT_WEIGHT * conflict_cost + np.where(feasible, 0.0, VIOLATION_COST) \
+            - ESCAPE_WEIGHT * np.where(feasible, 0.0, np.minimum(end_ratio, 2.0))
+        return total, feasible, clearance, local_sel, starts_sel
+
+    def choose(sel: np.ndarray, cand_heading: np.ndarray, cand_speed: np.ndarray) -> np.ndarray:
+        """Fly the best candidate of each row of ``sel``; returns which rows got a conflict-free one."""
+        total, feasible, clearance, local_sel, starts_sel = score(sel, cand_heading, cand_speed)
+        best = np.argmin(total, axis=1)
+        pick = np.arange(sel.size)
+        rows_sel = conflicted[sel]
+        out.heading[rows_sel] = wrap_angle(cand_heading[pick, best])
+        out.speed[rows_sel] = cand_speed[pick, best]
+        out.feasible[rows_sel] = feasible[pick, best]
+        flown = clearance[np.arange(local_sel.size), best[local_sel]]     # per pair, under the chosen command
+        out.predicted_clearance[rows_sel] = np.minimum.reduceat(flown, starts_sel)
+        return feasible[pick, best]
+
+    # stage 1: every heading at the nominal speed, and the present / previous / nominal headings
+    # slow and fast; stage 2, for the rows where nothing was conflict-free: every heading also at
+    # the band's floor and its ceiling (the escapes from a threat that does not yield are often a
+    # wide turn at a band end: without them, twice the LoS on mixed-class, faulty and emergency
+    # traffic), scored together with stage 1's candidates
+    everyone = np.arange(conflicted.size)
+    grid = nom_all[conflicted] + offsets[None, :]
     current = heading[conflicted][:, None]
     previous = previous_heading[conflicted][:, None]
+    nom = nom_all[conflicted]
     speed_nom = nominal_speed[conflicted][:, None]
     slow = np.maximum(envelope.speed_min[conflicted], 0.0)[:, None]
     fast = envelope.speed_max[conflicted][:, None]
-    # every heading at the nominal speed, at the band's floor and at its ceiling (the escapes from a
-    # threat that does not yield are often a wide turn at a band end; every other heading only:
-    # twice the LoS on mixed-class, faulty and emergency traffic)
-    n_off = offsets.size
-    cand_heading = np.hstack([grid, grid, grid, current, previous, nom, nom, current, current, previous, previous])
-    cand_speed = np.hstack([np.repeat(speed_nom, n_off, axis=1), np.repeat(slow, n_off, axis=1),
-                            np.repeat(fast, n_off, axis=1), speed_nom, speed_nom, slow, fast, slow, fast,
-                            slow, fast])
-    own = _own_path(heading, speed, turn_rate_max, cand_heading, cand_speed, envelope, horizon, conflicted,
-                    turn_rate_now)
-    d2, entry, d2_end = nearest_approach(own, pair_sub, dx[sub_pairs], dy[sub_pairs], vjx[sub_pairs], vjy[sub_pairs],
-                                         need2[sub_pairs], None if reciprocal is None else reciprocal[sub_pairs],
-                                         (velocity[0][conflicted], velocity[1][conflicted]),
-                                         None if threat_turn is None else tuple(a[sub_pairs] for a in threat_turn))
-    sep = separation[sub_pairs][:, None]
-    clearance = np.sqrt(d2) - sep                                      # predicted nearest approach - r_ij
-    end_ratio = np.minimum.reduceat(np.sqrt(d2_end) / sep, sub_starts, axis=0)   # where the look-ahead leaves it
-    # a pair already inside the margin cannot be kept out of it: there the candidate must open the
-    # distance (no closer than now, and outside the margin by the end of the look-ahead)
-    d0 = dx[sub_pairs] ** 2 + dy[sub_pairs] ** 2
-    need_pairs = need[sub_pairs][:, None]
-    inside = (d0 < need2[sub_pairs])[:, None]
-    violated = np.where(inside, (d2_end < need_pairs ** 2) | (d2 < d0[:, None] * (1.0 - 1e-6)), np.isfinite(entry))
-    feasible = ~np.logical_or.reduceat(violated, sub_starts, axis=0)
-
-    deviation = np.abs(wrap_angle(cand_heading - nom))
-    if bearing is not None:      # anchored on the fix too: the field's nominal can swing from step to step
-        deviation = NOMINAL_WEIGHT * deviation + np.abs(wrap_angle(cand_heading - bearing[conflicted][:, None]))
-    right = turn_to(cand_heading, current, turn_rate_now[conflicted][:, None]) < -1e-9   # clockwise (to the right)
-    cost = deviation + PREVIOUS_COMMAND_WEIGHT * np.abs(wrap_angle(cand_heading - previous)) \
-        + SPEED_WEIGHT * np.abs(cand_speed - speed_nom) / np.maximum(speed_nom, 1e-12) \
-        + SPEED_CHANGE_WEIGHT * np.abs(cand_speed - np.abs(speed[conflicted])[:, None]) / np.maximum(speed_nom, 1e-12) \
-        - RIGHT_TURN_PREFERENCE * right
-    # keep inside the sector: the predicted position at the end of the look-ahead
-    t_mid, t_end, T, _, (end_x, end_y), mean_speed, psi_end = own
-    fx = position[conflicted, 0][:, None] + end_x + mean_speed * (T - t_end) * np.cos(psi_end)
-    fy = position[conflicted, 1][:, None] + end_y + mean_speed * (T - t_end) * np.sin(psi_end)
-    outside = np.hypot(fx, fy) + own_radius[conflicted][:, None] > workspace_radius
-    cost = cost + BOUNDARY_COST * outside
-    # every predicted violation costs, the more the sooner and the deeper it is (a conflict far in
-    # the look-ahead may still be resolved later, or by the other aircraft); a conflict-free
-    # candidate always beats one with a violation
-    T_pairs = horizon[conflicted][pair_sub][:, None]
-    soon = np.where(inside, 1.0, 1.0 - np.minimum(entry, T_pairs) / T_pairs)
-    depth = np.where(inside, np.maximum(need_pairs - np.sqrt(d2_end), 0.0) + np.sqrt(d0)[:, None] - np.sqrt(d2),
-                     np.maximum(need_pairs - np.sqrt(d2), 0.0)) / need_pairs
-    penalty = np.where(violated, (0.25 + soon) * (0.25 + depth), 0.0)
-    if firm is not None:
-        firm_pairs = firm[sub_pairs][:, None]
-        penalty = penalty * np.where(firm_pairs, FIRM_WEIGHT, 1.0)
-        firm_violated = np.logical_or.reduceat(violated & firm_pairs, sub_starts, axis=0)
-        cost = cost + FIRM_VIOLATION_COST * firm_violated
-    conflict_cost = np.add.reduceat(penalty, sub_starts, axis=0) + WORST_WEIGHT * np.maximum.reduceat(penalty, sub_starts, axis=0)
-    score = cost + CONFLICT_WEIGHT * conflict_cost + np.where(feasible, 0.0, VIOLATION_COST) \
-        - ESCAPE_WEIGHT * np.where(feasible, 0.0, np.minimum(end_ratio, 2.0))
-    best = np.argmin(score, axis=1)
-    pick = np.arange(conflicted.size)
-    out.heading[conflicted] = wrap_angle(cand_heading[pick, best])
-    out.speed[conflicted] = cand_speed[pick, best]
-    out.feasible[conflicted] = feasible[pick, best]
-    flown = clearance[np.arange(sub_pairs.size), best[pair_sub]]         # per pair, under the chosen command
-    out.predicted_clearance[conflicted] = np.minimum.reduceat(flown, sub_starts)
+    first_heading = np.hstack([grid, current, previous, nom, nom, current, current, previous, previous])
+    first_speed = np.hstack([np.repeat(speed_nom, offsets.size, axis=1), speed_nom, speed_nom, slow, fast, slow, fast,
+                             slow, fast])
+    found = choose(everyone, first_heading, first_speed)
+    again = np.flatnonzero(~found)
+    if again.size:
+        n_off = offsets.size
+        wide_heading = np.hstack([first_heading[again], grid[again], grid[again]])
+        wide_speed = np.hstack([first_speed[again], np.repeat(slow[again], n_off, axis=1),
+                                np.repeat(fast[again], n_off, axis=1)])
+        choose(again, wide_heading, wide_speed)
     return out

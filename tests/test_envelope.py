@@ -116,6 +116,23 @@ def test_strict_priority_keeps_the_right_of_way_aircraft_on_its_line():
         assert sim.world.max_deviation[a] < 1e-6
 
 
+@pytest.mark.parametrize("angle", [150, 180])
+def test_the_last_resort_saves_an_encounter_seen_too_late_for_the_yielder_alone(angle):
+    """Sensing 15 nm, closing head-on at 900 kt: too late for the class-2 aircraft alone (the
+    sensing check asks 24.7 nm), so strict priority (last_resort_time 0) loses separation; with
+    the default last resort the class-1 aircraft gives way too and nobody does."""
+    outcomes = {}
+    for last_resort in (0, None):
+        scenario = _pair(angle, 2)
+        scenario["sensing_range"] = 15
+        if last_resort is not None:
+            scenario["controller"] = {"last_resort_time": last_resort}
+        sim, m = _run(parse_scenario(scenario))
+        outcomes[last_resort] = (m["los_controlled"], sim.last_resort_pairs, m["arrivals"])
+    assert outcomes[0][0] >= 1 and outcomes[0][1] == 0
+    assert outcomes[None][0] == 0 and outcomes[None][1] > 0 and outcomes[None][2] == 2
+
+
 @pytest.mark.parametrize("angle", [45, 90, 135, 180])
 def test_a_faulty_crosser_is_avoided(angle):
     """A faulty aircraft (class 0, keeps its speed and heading) is avoided by A alone."""
