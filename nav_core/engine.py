@@ -123,6 +123,7 @@ class NFInputs:
 
 
 REPLAN_EVERY = 4    # envelope law: a held resolution is searched afresh every this many steps (staggered by row)
+ORBIT_SLACK = 0.8   # envelope law: an orbit that comes no closer than 0.8 d_i to the fix cannot reach it
 BLOCK_ROWS = 4096   # rows per block of the field evaluation: keeps a block's pair arrays in cache
 
 
@@ -341,8 +342,11 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
     side = np.where(control.wrap_angle(nominal_heading - heading) >= 0.0, 1.0, -1.0)   # +1: left (CCW)
     centre_x = qx - side * radius_turn * np.sin(heading)
     centre_y = qy + side * radius_turn * np.cos(heading)
+    # the orbit of radius R about centre c passes within d_i of the fix iff |c - q_d| >= R - d_i;
+    # ORBIT_SLACK d_i of slack, so that an orbit that only grazes the arrival circle counts too
     unreachable = env.forward_only & (world.status[rows] == Status.ACTIVE) & \
-        (np.hypot(target[:, 0] - centre_x, target[:, 1] - centre_y) < 0.95 * radius_turn - world.arrival_radius[rows])
+        (np.hypot(target[:, 0] - centre_x, target[:, 1] - centre_y)
+         < radius_turn - ORBIT_SLACK * world.arrival_radius[rows])
     nominal_heading = np.where(unreachable, heading - side * (np.pi / 2), nominal_heading)
 
     # --- 2. safety filter ------------------------------------------------------------------------------
@@ -710,8 +714,12 @@ class Simulation:
 
     def _uncontrolled_inputs(self, present: np.ndarray, u: np.ndarray, w: np.ndarray) -> None:
         """Class 0 entities: obstacle still, moving obstacle straight, faulty keeps (u, w),
-        emergency flies direct to its target at its own speed (turn-rate limited)."""
+        emergency flies direct to its target at its own speed, within its envelope: the heading
+        error (less the roll-out of the present turn) -> turn rate, through envelope.execute (bank,
+        roll rate, acceleration), so that it neither turns faster than it could nor weaves (a
+        weaving emergency made every prediction of it wrong and cost separation)."""
         world, limits, k_phi = self.world, self.config.limits, self.config.params.k_phi
+        dt = self.config.dt
         mode = world.mode
         still = present & (mode == Mode.OBSTACLE)
         u[still], w[still] = 0.0, 0.0
@@ -721,10 +729,15 @@ class Simulation:
         if emergency.size:
             to_target = world.target[emergency] - world.position[emergency]
             bearing = np.arctan2(to_target[:, 1], to_target[:, 0])
-            error = control.wrap_angle(bearing - world.heading[emergency])
+            env = row_envelope(world, emergency, limits)
+            turn_rate = world.turn_rate[emergency]
+            roll_out = np.where(env.forward_only, turn_rate * (0.5 * env.roll_time), 0.0)
+            error = control.wrap_angle(bearing - world.heading[emergency]) - roll_out
+            applied = execute(world.desired_speed[emergency], min(k_phi, 0.8 / dt) * error, world.speed[emergency],
+                              turn_rate, env, dt)
             holding = world.status[emergency] == Status.HOLDING
-            w[emergency] = np.where(holding, 0.0, np.clip(k_phi * error, -limits.turn_rate_max, limits.turn_rate_max))
-            u[emergency] = np.where(holding, 0.0, world.desired_speed[emergency])
+            w[emergency] = np.where(holding, 0.0, applied.w)
+            u[emergency] = np.where(holding, 0.0, applied.u)
 
     def _record_motion(self, position_before: np.ndarray, speed_before: np.ndarray, at_bound: np.ndarray,
                        flying: np.ndarray) -> None:

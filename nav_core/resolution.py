@@ -410,10 +410,11 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
         return feasible[pick, best]
 
     # stage 1: every heading at the nominal speed, and the present / previous / nominal headings
-    # slow and fast; stage 2, for the rows where nothing was conflict-free: every heading also at
-    # the band's floor and its ceiling (the escapes from a threat that does not yield are often a
-    # wide turn at a band end: without them, twice the LoS on mixed-class, faulty and emergency
-    # traffic), scored together with stage 1's candidates
+    # slow and fast; stage 2, for the rows where nothing was conflict-free and a threat will not
+    # yield: every heading also at the band's floor and its ceiling (the escapes from a threat that
+    # does not yield are often a wide turn at a band end: without them, twice the LoS on mixed-class,
+    # faulty and emergency traffic; against equal classes, which avoid too, they made no difference
+    # or worse), scored together with stage 1's candidates
     everyone = np.arange(conflicted.size)
     grid = nom_all[conflicted] + offsets[None, :]
     current = heading[conflicted][:, None]
@@ -426,6 +427,10 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     first_speed = np.hstack([np.repeat(speed_nom, offsets.size, axis=1), speed_nom, speed_nom, slow, fast, slow, fast,
                              slow, fast])
     found = choose(everyone, first_heading, first_speed)
+    if firm is not None:           # stage 2 only against a threat that will not yield (see above)
+        firm_rows = np.zeros(conflicted.size, dtype=bool)
+        firm_rows[pair_sub[firm[sub_pairs]]] = True
+        found = found | ~firm_rows
     again = np.flatnonzero(~found)
     if again.size:
         n_off = offsets.size

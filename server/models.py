@@ -182,6 +182,8 @@ class Metrics(BaseModel):
     stalled: int | None = Field(default=None, description="aircraft found stalled at least once")
     stuck: int = Field(description="deprecated alias of still_flying")
     boundary_violations: int | None = None
+    last_resort_pair_steps: int | None = Field(default=None, description="pair-steps in which an aircraft with right "
+                                               "of way also avoided a lower class that had not got out of its way")
 
 
 class StepCost(BaseModel):

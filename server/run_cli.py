@@ -96,6 +96,7 @@ def summary_rows(result: dict[str, Any], units: Units) -> list[tuple[str, Any]]:
         ("stalled (found stalled at least once)", result["stalled"]),
         ("past their bound", result["past_bound"]),
         ("boundary violations", result["boundary_violations"]),
+        ("right of way gave way (last resort) [pair-steps]", result["last_resort_pair_steps"]),
         ("simulated time [s]", _fmt(result["time"], ".1f")),
         ("wall time [s]", _fmt(result.get("wall_time"), ".2f")),
         ("real-time factor", _fmt(result.get("real_time_factor"), ".1f")),

@@ -237,3 +237,34 @@ def test_bad_envelope_values_name_the_field_once():
     assert sorted(fields) == ["controller.law", "limits.acceleration_max", "limits.bank_angle_max"]
     bank = next(p for p in error.value.problems if p["field"] == "limits.bank_angle_max")
     assert "80" in bank["message"] and "unlimited" in bank["message"]
+
+
+def test_an_emergency_turns_within_its_envelope_without_weaving():
+    """Declared emergency with its fix behind it: it turns back at the bank-limited rate
+    (g tan 25 deg / V), rolls in, and never weaves (the turn keeps one direction until it is
+    lined up); before, it turned at 3 deg/s and flipped +-2.8 deg/s every step."""
+    scenario = parse_scenario(dict(
+        name="emergency_turn", units="atc", sector_radius=80, sensing_range=20, dt=1.0, duration=400,
+        limits=dict(speed_min=180, speed_max=560),
+        aircraft=[dict(callsign="E", x=0.0, y=0.0, heading=90, speed=450, radius=2.5, priority=1,
+                       target=dict(x=60.0, y=0.0), arrival_radius=3, on_arrival="exit"),
+                  dict(callsign="F", x=0.0, y=40.0, heading=90, speed=450, radius=2.5, priority=1,
+                       target=dict(x=60.0, y=40.0), arrival_radius=3, on_arrival="exit")],
+        events=[dict(t=10, callsign="E", priority=0, mode="emergency")]))
+    sim = build_simulation(scenario)
+    e = int(np.flatnonzero(sim.world.callsign == "E")[0])
+    sim.world.target[e] = (-60.0, 0.0)              # its emergency fix is behind it
+    rates = []
+    for _ in range(300):
+        sim.step()
+        rates.append(float(sim.world.turn_rate[e]))
+    rates = np.array(rates)
+    assert sim.world.mode[e] == Mode.EMERGENCY
+    bank_limited = G_NM * math.tan(math.radians(25.0)) / (450 * KT)
+    assert np.abs(rates).max() <= bank_limited * (1 + 1e-9) + 1e-12
+    assert np.abs(np.diff(rates)).max() <= bank_limited / 5.0 + 1e-12          # roll-in 5 s
+    turning = rates[np.abs(rates) > 0.2 * bank_limited]
+    assert turning.size > 60 and (np.all(turning > 0) or np.all(turning < 0))    # one way round, no weave
+    to_fix = sim.world.target[e] - sim.world.position[e]
+    heading_error = (sim.world.heading[e] - math.atan2(to_fix[1], to_fix[0]) + math.pi) % (2 * math.pi) - math.pi
+    assert abs(heading_error) < math.radians(2.0)                                 # lined up on its fix
