@@ -124,9 +124,9 @@ QUICK_RUNS = {"single20": 10, "single40": 10, "single60": 10, "classes3": 10, "f
               "circle8": 1, "circle12": 1, "crossing90": 1}
 # CPU seconds per run (envelope law, default envelope) measured when the counts were chosen (the
 # lead's controller still changing; 2-core machine shared with other jobs): the plan's estimate only
-COST_S = {"single20": 2.24, "single40": 3.26, "single60": 4.84, "classes3": 3.40, "faulty": 3.66, "emergency": 3.20,
-          "dense200": 7.6, "dense1000": 28.6, "holding": 1.95, "holding_aircraft": 3.70,
-          "circle8": 1.0, "circle12": 2.0, "crossing90": 1.3}
+COST_S = {"single20": 2.11, "single40": 3.36, "single60": 4.56, "classes3": 3.86, "faulty": 3.58, "emergency": 3.71,
+          "dense200": 5.73, "dense1000": 20.2, "holding": 1.19, "holding_aircraft": 3.16,
+          "circle8": 1.0, "circle12": 1.5, "crossing90": 1.5}
 
 # the metrics' keys this bench reads (one place to follow a rename)
 KEY_ONSETS = "los_controlled"
