@@ -396,25 +396,31 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
             - ESCAPE_WEIGHT * np.where(feasible, 0.0, np.minimum(end_ratio, 2.0))
         return total, feasible, clearance, local_sel, starts_sel
 
+    best_score = np.full(conflicted.size, np.inf)
+
     def choose(sel: np.ndarray, cand_heading: np.ndarray, cand_speed: np.ndarray) -> np.ndarray:
-        """Fly the best candidate of each row of ``sel``; returns which rows got a conflict-free one."""
+        """Fly the best candidate of each row of ``sel`` where it beats what that row already has
+        (strictly: an earlier stage wins ties); returns which rows now fly a conflict-free one."""
         total, feasible, clearance, local_sel, starts_sel = score(sel, cand_heading, cand_speed)
         best = np.argmin(total, axis=1)
         pick = np.arange(sel.size)
+        better = total[pick, best] < best_score[sel]
+        best_score[sel] = np.where(better, total[pick, best], best_score[sel])
         rows_sel = conflicted[sel]
-        out.heading[rows_sel] = wrap_angle(cand_heading[pick, best])
-        out.speed[rows_sel] = cand_speed[pick, best]
-        out.feasible[rows_sel] = feasible[pick, best]
+        take = rows_sel[better]
+        out.heading[take] = wrap_angle(cand_heading[pick, best][better])
+        out.speed[take] = cand_speed[pick, best][better]
+        out.feasible[take] = feasible[pick, best][better]
         flown = clearance[np.arange(local_sel.size), best[local_sel]]     # per pair, under the chosen command
-        out.predicted_clearance[rows_sel] = np.minimum.reduceat(flown, starts_sel)
-        return feasible[pick, best]
+        out.predicted_clearance[take] = np.minimum.reduceat(flown, starts_sel)[better]
+        return out.feasible[rows_sel]
 
     # stage 1: every heading at the nominal speed, and the present / previous / nominal headings
     # slow and fast; stage 2, for the rows where nothing was conflict-free and a threat will not
     # yield: every heading also at the band's floor and its ceiling (the escapes from a threat that
     # does not yield are often a wide turn at a band end: without them, twice the LoS on mixed-class,
     # faulty and emergency traffic; against equal classes, which avoid too, they made no difference
-    # or worse), scored together with stage 1's candidates
+    # or worse), compared with stage 1's best
     everyone = np.arange(conflicted.size)
     grid = nom_all[conflicted] + offsets[None, :]
     current = heading[conflicted][:, None]
@@ -434,8 +440,6 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     again = np.flatnonzero(~found)
     if again.size:
         n_off = offsets.size
-        wide_heading = np.hstack([first_heading[again], grid[again], grid[again]])
-        wide_speed = np.hstack([first_speed[again], np.repeat(slow[again], n_off, axis=1),
-                                np.repeat(fast[again], n_off, axis=1)])
-        choose(again, wide_heading, wide_speed)
+        choose(again, np.hstack([grid[again], grid[again]]),
+               np.hstack([np.repeat(slow[again], n_off, axis=1), np.repeat(fast[again], n_off, axis=1)]))
     return out
