@@ -32,7 +32,7 @@ from . import control
 from .encounters import EncounterTable, encounter_kind
 from .field import field_kernel_xy, field_rate
 from .neighbours import DirectedCandidates, NeighbourCache, PairList, directed_candidates, rows_and_slots
-from .envelope import execute, lookahead_time, row_envelope
+from .envelope import execute, lookahead_time, row_envelope, turn_command
 from .params import StepConfig
 from .resolution import RIGHT_PASS_BIAS, breach_time, predicted_offsets, resolve, turn_to
 from .state import (MODE_NAMES, Mode, Profile, Status, World, concat, controlled, effective_priority, in_world,
@@ -377,9 +377,8 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
 
     # --- 3. execution: heading error -> turn rate, speed toward the command ---------------------------
     # the heading error left once the present turn rate is rolled out (w roll_time / 2 of it)
-    error = turn_to(plan.heading, heading, world.turn_rate[rows]) - world.turn_rate[rows] * (0.5 * env.roll_time)
-    gain = min(params.k_phi, 0.8 / dt)
-    w_command = gain * error
+    w_command = turn_command(turn_to(plan.heading, heading, world.turn_rate[rows]), world.turn_rate[rows], env,
+                             params.k_phi, dt)
     u_command = plan.speed
     applied = execute(u_command, w_command, speed, world.turn_rate[rows], env, dt)
     parked = _parked(world, rows, counts) & ~env.forward_only
@@ -608,7 +607,7 @@ class Simulation:
         at_speed_bound = np.zeros(world.size, dtype=bool)
 
         if rows.size:
-            extra = self._last_resort_pairs(close, dx_u, dy_u, row_of)
+            extra = self._last_resort_pairs(close, dx_u, dy_u, row_of, sensed_velocity)
             if extra is not None:
                 self.last_resort_pairs += extra.size
             law = nf_inputs(world, rows, owner_row, pairs, (dx_u.take(pair) * sign, dy_u.take(pair) * sign),
@@ -669,8 +668,8 @@ class Simulation:
             self._eligible_key = (ci, priority.copy(), is_controlled.copy(), present.copy())
         return self._eligible
 
-    def _last_resort_pairs(self, close: np.ndarray, dx_u: np.ndarray, dy_u: np.ndarray,
-                           row_of: np.ndarray) -> FilterPairs | None:
+    def _last_resort_pairs(self, close: np.ndarray, dx_u: np.ndarray, dy_u: np.ndarray, row_of: np.ndarray,
+                           velocity: tuple[np.ndarray, np.ndarray]) -> FilterPairs | None:
         """The last-resort pairs of this step (GuardParams.last_resort_time): an aircraft i and a
         controlled aircraft j of a lower class (c_j > c_i) within R_s that, at their present
         velocities, would come within (1 + margin)(r_i + r_j) in less than last_resort_time s
@@ -686,7 +685,7 @@ class Simulation:
             return None
         owner, other, pair, sign = dc.owner.take(near), dc.other.take(near), dc.pair.take(near), dc.sign.take(near)
         dx, dy = dx_u.take(pair) * sign, dy_u.take(pair) * sign
-        vx, vy = world.speed * np.cos(world.heading), world.speed * np.sin(world.heading)
+        vx, vy = velocity                                   # the sensed velocities of the step
         rvx, rvy = vx.take(owner) - vx.take(other), vy.take(owner) - vy.take(other)
         radius_sum = world.radius.take(owner) + world.radius.take(other)
         need = (1.0 + guard.margin) * radius_sum
@@ -731,10 +730,8 @@ class Simulation:
             bearing = np.arctan2(to_target[:, 1], to_target[:, 0])
             env = row_envelope(world, emergency, limits)
             turn_rate = world.turn_rate[emergency]
-            roll_out = np.where(env.forward_only, turn_rate * (0.5 * env.roll_time), 0.0)
-            error = control.wrap_angle(bearing - world.heading[emergency]) - roll_out
-            applied = execute(world.desired_speed[emergency], min(k_phi, 0.8 / dt) * error, world.speed[emergency],
-                              turn_rate, env, dt)
+            w_command = turn_command(control.wrap_angle(bearing - world.heading[emergency]), turn_rate, env, k_phi, dt)
+            applied = execute(world.desired_speed[emergency], w_command, world.speed[emergency], turn_rate, env, dt)
             holding = world.status[emergency] == Status.HOLDING
             w[emergency] = np.where(holding, 0.0, applied.w)
             u[emergency] = np.where(holding, 0.0, applied.u)

@@ -103,6 +103,15 @@ def execute(u_command: np.ndarray, w_command: np.ndarray, previous_speed: np.nda
     return Executed(u=u, w=w, speed_bound=speed_bound, turn_bound=turn_bound, at_speed_bound=at_band)
 
 
+def turn_command(heading_error: np.ndarray, turn_rate: np.ndarray, envelope: RowEnvelope, k_phi: float,
+                 dt: float) -> np.ndarray:
+    """The turn-rate command toward a heading error: the error left once the present turn is rolled
+    out (w roll_time / 2 for aircraft rows), times min(k_phi, 0.8 / dt) (no overshoot in one step).
+    The envelope law, emergencies and the escape check all steer this way; execute bounds it."""
+    roll_out = np.where(envelope.forward_only, turn_rate * (0.5 * envelope.roll_time), 0.0)
+    return min(k_phi, 0.8 / dt) * (heading_error - roll_out)
+
+
 # ---------------------------------------------------------------------------- envelope arithmetic
 def turn_rate_at(speed: float, turn_rate_max: float, bank: float | None, gravity: float | None) -> float:
     """Scalar w_max(V) for the scenario check."""

@@ -26,9 +26,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .control import integrate
-from .envelope import RowEnvelope, execute
-
-TURN_GAIN = 0.8          # fraction of the remaining heading error commanded per step (as the law, k dt <= 0.8)
+from .envelope import RowEnvelope, execute, turn_command
 
 
 @dataclass
@@ -79,8 +77,7 @@ def escape_exists(position: np.ndarray, heading: np.ndarray, speed: np.ndarray, 
     path = np.repeat(threat_path, K, axis=0)                          # (E K, J, S, 2)
     ok = np.repeat(valid, K, axis=0)
     for k in range(S):
-        error = (cand_turn - turned) - w * (0.5 * envelope.roll_time)
-        applied = execute(cand_speed, TURN_GAIN / dt * error, u, w, rows_env, dt)
+        applied = execute(cand_speed, turn_command(cand_turn - turned, w, rows_env, np.inf, dt), u, w, rows_env, dt)
         new_pos, new_psi = integrate(pos, psi, applied.u, applied.w, dt)
         turned += applied.w * dt
         pos, psi, u, w = new_pos, new_psi, applied.u, applied.w
