@@ -20,7 +20,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from .engine import ScheduledChange, Simulation
 from .params import MotionLimits, NFParams, StepConfig
@@ -31,9 +31,44 @@ from .state import Mode, Profile, World, empty_world, make_rows
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 KNOTS_TO_NM_PER_S = 1.0 / 3600.0
 
+# ---------------------------------------------------------------------------- physical bounds
+# Every number that reaches the engine is bounded here, in display units, so that it is stated in the
+# schema (and so in the REST API's OpenAPI) and no accepted value can overflow a float, freeze the
+# clock or turn the state into NaN.  The bounds are generous for real traffic and far from trouble.
+MAX_LENGTH = 1e5            # nm (atc) or units: positions, fixes, sector and sensing radii
+MIN_RADIUS = 1e-6           # nm or units: the smallest separation radius r_i
+MAX_SPEED = 1e4             # kt (atc) or units/s: u_d, band ends
+MAX_RATE = 1e3              # kt/s (atc) or units/s^2: acceleration limits; deg/s for turn rates
+DT_MIN, DT_MAX = 1e-4, 60.0  # s: the time step (the clock must advance, a step must stay a step)
+MAX_DURATION = 1e7          # s (about 116 days)
+MAX_AIRCRAFT = 100_000      # entries of one scenario file (the service has its own, lower, world limit)
+MAX_EVENTS = 100_000
+MAX_DESCRIPTION = 4000      # characters
+
+
+def _integral(value: Any) -> Any:
+    """JSON Schema's integer admits 4799.0; accept an integral float as that integer (never a bool or a string)."""
+    if isinstance(value, float) and value.is_integer() and abs(value) < 2 ** 53:
+        return int(value)
+    return value
+
+
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Coordinate = Annotated[float, Field(ge=-MAX_LENGTH, le=MAX_LENGTH, allow_inf_nan=False)]
+Length = Annotated[float, Field(gt=0, le=MAX_LENGTH, allow_inf_nan=False)]
+Radius = Annotated[float, Field(ge=MIN_RADIUS, le=MAX_LENGTH, allow_inf_nan=False)]
+Speed = Annotated[float, Field(ge=0, le=MAX_SPEED, allow_inf_nan=False)]
+PositiveSpeed = Annotated[float, Field(gt=0, le=MAX_SPEED, allow_inf_nan=False)]
+Rate = Annotated[float, Field(gt=0, le=MAX_RATE, allow_inf_nan=False)]
+HeadingDeg = Annotated[float, Field(ge=-3600, le=3600, allow_inf_nan=False)]
+TimeStep = Annotated[float, Field(ge=DT_MIN, le=DT_MAX, allow_inf_nan=False)]
+Duration = Annotated[float, Field(gt=0, le=MAX_DURATION, allow_inf_nan=False)]
+Instant = Annotated[float, Field(ge=0, le=MAX_DURATION, allow_inf_nan=False)]
+Seconds = Annotated[float, Field(gt=0, le=MAX_DURATION, allow_inf_nan=False)]
+Integer = Annotated[int, BeforeValidator(_integral), Field(strict=True)]
+PriorityClass = Annotated[int, BeforeValidator(_integral), Field(strict=True, ge=0, le=1000)]
 ModeName = Literal["normal", "faulty", "emergency", "obstacle", "moving_obstacle"]
 MODE_BY_NAME = {"normal": Mode.NORMAL, "faulty": Mode.FAULTY, "emergency": Mode.EMERGENCY,
                 "obstacle": Mode.OBSTACLE, "moving_obstacle": Mode.MOVING_OBSTACLE}
@@ -50,28 +85,30 @@ class ScenarioError(ValueError):
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    """No unknown keys, no NaN/inf, no coercion (a bool is not a number, "1" is not 1)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 class ControllerSpec(Strict):
-    k: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 4.0
+    k: Annotated[float, Field(ge=1, le=20, allow_inf_nan=False)] = 4.0
     coop_threshold: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.3
-    coop_max: NonNegative = 0.05
-    eps: Positive | None = None          # 1/length; None: 0.8 * 2 min(d_i) / R_w^2 (spec's rule)
-    eps_omega: Positive = 0.1
-    k_phi: Positive = 2.0
-    separation_buffer: NonNegative = 0.0   # length added to r_i + r_j in the field only
+    coop_max: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.05
+    eps: Annotated[float, Field(ge=1e-9, le=100, allow_inf_nan=False)] | None = None          # 1/length; None: 0.8 * 2 min(d_i) / R_w^2 (spec's rule)
+    eps_omega: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 0.1
+    k_phi: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 2.0
+    separation_buffer: Annotated[float, Field(ge=0, le=MAX_LENGTH, allow_inf_nan=False)] = 0.0   # length added to r_i + r_j in the field only
     # the envelope controller (aircraft profile) and the liveness rules; see nav_core.params.GuardParams
     law: Literal["envelope", "paper"] = "envelope"
-    lookahead: Positive | None = None      # s; None: from the envelope (90 deg turn + reaction, >= 120 s)
+    lookahead: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] | None = None      # s; None: from the envelope (90 deg turn + reaction, >= 120 s)
     margin: Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] = 0.15   # fraction of r_i + r_j
-    reaction_time: NonNegative | None = None   # s; None: 10 (atc), 0 (unitless)
-    headings: Annotated[int, Field(ge=4, le=180)] = 24
-    guidance_radius: Positive | None = None   # length; None: 2 x the largest r_i + r_j (at most R_s)
+    reaction_time: Annotated[float, Field(ge=0, le=600, allow_inf_nan=False)] | None = None   # s; None: 10 (atc), 0 (unitless)
+    headings: Annotated[int, BeforeValidator(_integral), Field(strict=True, ge=4, le=180)] = 24
+    guidance_radius: Length | None = None   # length; None: 2 x the largest r_i + r_j (at most R_s)
     reciprocal: bool = False               # True: equal classes plan to share each conflict half and half
-    stall_window: Positive | None = None   # s; None: 300 s (atc: about one full orbit), 5 s (unitless)
+    stall_window: Seconds | None = None   # s; None: 300 s (atc: about one full orbit), 5 s (unitless)
     stall_progress: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.05
-    boost_time: Positive | None = None     # s; None: 1.5 x stall_window
+    boost_time: Seconds | None = None     # s; None: 1.5 x stall_window
     boost_aircraft: bool = False           # also give stalled aircraft-profile rows temporary right of way
     # s; an aircraft with right of way avoids a lower class that has not yielded within this time
     # of a breach (envelope law, filter only); None: 90 s (atc), 0 (unitless); 0: strict priority
@@ -87,14 +124,14 @@ class LimitsSpec(Strict):
     ``unitless`` the paper's (4 rad/s, no acceleration or bank limit).  ``unlimited`` switches a
     rate limit off."""
 
-    speed_min: NonNegative | None = None     # aircraft profile (display speed units)
-    speed_max: Positive | None = None
-    turn_rate_max: Positive | None = None    # deg/s
-    acceleration_max: Positive | Unlimited | None = None   # speed units per second (kt/s for atc)
-    deceleration_max: Positive | Unlimited | None = None
+    speed_min: Speed | None = None     # aircraft profile (display speed units)
+    speed_max: PositiveSpeed | None = None
+    turn_rate_max: Rate | None = None    # deg/s
+    acceleration_max: Rate | Unlimited | None = None   # speed units per second (kt/s for atc)
+    deceleration_max: Rate | Unlimited | None = None
     bank_angle_max: Annotated[float, Field(gt=0, lt=80, allow_inf_nan=False)] | Unlimited | None = None  # deg
-    roll_time: NonNegative | None = None     # s from wings level to the full turn rate
-    speed_cap_factor: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 2.0
+    roll_time: Annotated[float, Field(ge=0, le=600, allow_inf_nan=False)] | None = None     # s from wings level to the full turn rate
+    speed_cap_factor: Annotated[float, Field(ge=1, le=100, allow_inf_nan=False)] = 2.0
 
     @model_validator(mode="after")
     def _band(self) -> "LimitsSpec":
@@ -104,30 +141,30 @@ class LimitsSpec(Strict):
 
 
 class TargetSpec(Strict):
-    x: Finite
-    y: Finite
-    heading: Finite | None = None        # phi_di; default: the bearing from start to target
+    x: Coordinate
+    y: Coordinate
+    heading: HeadingDeg | None = None        # phi_di; default: the bearing from start to target
 
 
 class AircraftSpec(Strict):
     callsign: Annotated[str, Field(min_length=1, max_length=16, pattern=r"^[A-Za-z0-9_\-]+$")]
-    x: Finite
-    y: Finite
-    heading: Finite = 0.0
-    speed: NonNegative                    # u_d (and the initial speed)
-    radius: Positive
-    priority: Annotated[int, Field(ge=0, le=1000)] = 1
+    x: Coordinate
+    y: Coordinate
+    heading: HeadingDeg = 0.0
+    speed: Speed                          # u_d (and the initial speed)
+    radius: Radius
+    priority: PriorityClass = 1
     mode: ModeName | None = None          # default: normal for class >= 1, emergency for class 0
     target: TargetSpec | None = None
-    arrival_radius: Positive | None = None
+    arrival_radius: Length | None = None
     on_arrival: Literal["hold", "exit"] = "hold"
     profile: Literal["unicycle", "aircraft"] | None = None
     # per-aircraft envelope (aircraft profile): a bundled type, and/or single values over it
-    type: str | None = None               # a key of nav_core.aircraft_types.AIRCRAFT_TYPES
-    speed_min: NonNegative | None = None
-    speed_max: Positive | None = None
-    acceleration_max: Positive | None = None
-    deceleration_max: Positive | None = None
+    type: Annotated[str, Field(max_length=32)] | None = None   # a key of nav_core.aircraft_types.AIRCRAFT_TYPES
+    speed_min: Speed | None = None
+    speed_max: PositiveSpeed | None = None
+    acceleration_max: Rate | None = None
+    deceleration_max: Rate | None = None
     bank_angle_max: Annotated[float, Field(gt=0, lt=80, allow_inf_nan=False)] | None = None
 
     @model_validator(mode="after")
@@ -149,9 +186,9 @@ class AircraftSpec(Strict):
 
 
 class EventSpec(Strict):
-    t: NonNegative
-    callsign: str
-    priority: Annotated[int, Field(ge=0, le=1000)] | None = None
+    t: Instant
+    callsign: Annotated[str, Field(min_length=1, max_length=16)]
+    priority: PriorityClass | None = None
     mode: ModeName | None = None
 
     @model_validator(mode="after")
@@ -163,17 +200,17 @@ class EventSpec(Strict):
 
 class Scenario(Strict):
     name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_\-]+$")]
-    description: str = ""
+    description: Annotated[str, Field(max_length=MAX_DESCRIPTION)] = ""
     units: Literal["atc", "unitless"] = "atc"
-    sector_radius: Positive              # R_w
-    sensing_range: Positive              # R_s
-    dt: Positive = 1.0
-    duration: Positive = 1800.0
+    sector_radius: Length                # R_w
+    sensing_range: Length                # R_s
+    dt: TimeStep = 1.0
+    duration: Duration = 1800.0
     profile: Literal["unicycle", "aircraft"] = "aircraft"
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
     limits: LimitsSpec = Field(default_factory=LimitsSpec)
-    aircraft: list[AircraftSpec] = Field(default_factory=list)
-    events: list[EventSpec] = Field(default_factory=list)
+    aircraft: list[AircraftSpec] = Field(default_factory=list, max_length=MAX_AIRCRAFT)
+    events: list[EventSpec] = Field(default_factory=list, max_length=MAX_EVENTS)
 
     @model_validator(mode="after")
     def _geometry(self) -> "Scenario":

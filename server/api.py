@@ -14,7 +14,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import re
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -23,12 +22,15 @@ from fastapi import APIRouter, Body, FastAPI, Query, Request, WebSocket, WebSock
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match, Mount
 
 from nav_core.scenario import ScenarioError
 
 from .models import (AircraftPatch, AircraftPatchResult, AircraftState, ErrorBody, EventsPage, FieldGrid, Health,
                      LoadRequest, ModeName, Removed, RunState, ScenarioInfo, SimulationPatch, SimulationState,
                      SpawnRequest, StatusName, StepRequest, ViewerInfo)
+from .errors import validation_problems
 from .service import ConflictError, FieldError, NotFoundError, ServiceBusy, SimulationService
 from .snapshot import Snapshot
 
@@ -36,46 +38,33 @@ WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 STREAM_MAX_HZ = 10.0
 ERRORS: dict[int | str, dict[str, Any]] = {404: {"model": ErrorBody}, 409: {"model": ErrorBody},
                                            422: {"model": ErrorBody}}
-_TYPE_TAG = re.compile(r"\[|^(constrained-|function-|lax-|json-or-python|tagged-union|nullable|union|chain)"
-                       r"|^(int|float|str|bool|dict|list|none|model|dataclass)$")
 
 
 # ---------------------------------------------------------------------------- error bodies
-def _field_path(parts: list[Any]) -> str:
-    out = ""
-    for part in parts:
-        out += f"[{part}]" if isinstance(part, int) else ("." if out else "") + str(part)
-    return out
-
-
-def validation_problems(errors: list[dict[str, Any]]) -> list[dict[str, str]]:
-    """FastAPI/pydantic errors as [{field, message}], one entry per field (union branches merged)."""
-    merged: dict[str, list[str]] = {}
-    for error in errors:
-        loc = list(error.get("loc", ()))
-        where = loc.pop(0) if loc and loc[0] in ("body", "query", "path", "header", "cookie") else "body"
-        parts: list[Any] = []
-        for part in loc:
-            if isinstance(part, str) and _TYPE_TAG.search(part):
-                break
-            parts.append(part)
-        if error.get("type") == "json_invalid":
-            field, message = "body", f"invalid JSON ({error.get('ctx', {}).get('error', 'decode error')})"
-        else:
-            field = _field_path(parts) or where
-            message = "unknown key" if error.get("type") == "extra_forbidden" else \
-                str(error.get("msg", "invalid")).removeprefix("Value error, ")
-        messages = merged.setdefault(field, [])
-        if message not in messages:
-            messages.append(message)
-    return [{"field": field, "message": " or ".join(messages)} for field, messages in merged.items()]
-
-
 def _error(status: int, problems: list[dict[str, str]]) -> JSONResponse:
     return JSONResponse(status_code=status, content={"detail": problems})
 
 
+HTTP_ERROR_FIELDS = {400: "body", 401: "authorization", 403: "origin", 404: "path", 405: "method", 413: "body",
+                     415: "content-type"}
+
+
 def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(_: Request, error: StarletteHTTPException) -> JSONResponse:
+        """Starlette's and FastAPI's own errors (a body that is not JSON at all, an unknown path, a
+        wrong method) in the same {field, message} shape as every other error."""
+        detail = error.detail
+        if error.status_code == 400 and detail == "There was an error parsing the body":
+            cause = error.__cause__ or error.__context__
+            detail = "not a JSON document the server can read" + (f" ({cause})" if cause else "")
+        problems = detail if isinstance(detail, list) else \
+            [{"field": HTTP_ERROR_FIELDS.get(error.status_code, "request"), "message": str(detail)}]
+        response = _error(error.status_code, problems)
+        for key, value in (error.headers or {}).items():
+            response.headers[key] = value
+        return response
+
     @app.exception_handler(RequestValidationError)
     async def invalid_request(_: Request, error: RequestValidationError) -> JSONResponse:
         return _error(422, validation_problems(list(error.errors())))
@@ -147,8 +136,10 @@ def _simulation_router(service: SimulationService) -> APIRouter:
 
     @router.get("/health", response_model=Health)
     async def health() -> dict[str, Any]:
-        snapshot = service.snapshot()
-        return {"status": "ok", "step": snapshot.step, "time": snapshot.time}
+        """Liveness: "ok", or "degraded" naming what is wrong (the process still answers)."""
+        return json_safe(service.health())
+
+    router.add_api_route("/health", health, methods=["HEAD"], include_in_schema=False)
 
     @router.get("/simulation", response_model=SimulationState)
     async def simulation() -> dict[str, Any]:
@@ -295,6 +286,28 @@ def _stream_route(app: FastAPI, service: SimulationService) -> None:
             watcher.cancel()
 
 
+def _api_fallback(app: FastAPI) -> None:
+    """Requests under /api that no route takes: 405 with the path's real Allow header when the path
+    exists with other methods, else 404; never handed to the static console mount."""
+    methods = ["GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS", "TRACE"]
+
+    @app.api_route("/api/{rest:path}", methods=methods, include_in_schema=False)
+    async def unmatched(request: Request, rest: str) -> JSONResponse:
+        allowed: set[str] = set()
+        routes = [route for route in app.router.routes if route is not unmatched_route and not isinstance(route, Mount)]
+        for method in methods:
+            scope = {"type": "http", "path": request.url.path, "method": method, "root_path": "", "headers": []}
+            if any(route.matches(scope)[0] == Match.FULL for route in routes):
+                allowed.add(method)
+        if allowed:
+            allow = ", ".join(sorted(allowed))
+            return JSONResponse(status_code=405, headers={"Allow": allow}, content={"detail": [
+                {"field": "method", "message": f"{request.method} is not allowed on {request.url.path} (allowed: {allow})"}]})
+        return _error(404, [{"field": "path", "message": f"no API endpoint {request.url.path}"}])
+
+    unmatched_route = app.router.routes[-1]
+
+
 def create_app(service: SimulationService, viewer_port: int | None = None) -> FastAPI:
     """The FastAPI app around one service.  ``app.state.viewer_port`` may be set later."""
     app = FastAPI(title="NF-ATC", version="0.1.0",
@@ -316,6 +329,7 @@ def create_app(service: SimulationService, viewer_port: int | None = None) -> Fa
 
     app.include_router(api)
     _stream_route(app, service)
+    _api_fallback(app)
     if WEB_DIR.is_dir():
         app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="console")
     return app

@@ -8,13 +8,61 @@ raise FieldError before anything is changed.
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel, ValidationError
 
 from nav_core.state import Mode, resolve_class
 
+from .models import SPEED_FACTOR_MAX, SPEED_FACTOR_MIN
+
 MAX_PRIORITY = 1000
+_TYPE_TAG = re.compile(r"\[|^(constrained-|function-|lax-|json-or-python|tagged-union|nullable|union|chain)"
+                       r"|^(int|float|str|bool|dict|list|none|model|dataclass)$")
+
+
+def _field_path(parts: list[Any]) -> str:
+    out = ""
+    for part in parts:
+        out += f"[{part}]" if isinstance(part, int) else ("." if out else "") + str(part)
+    return out
+
+
+def validation_problems(errors: list[dict[str, Any]]) -> list[dict[str, str]]:
+    """FastAPI/pydantic errors as [{field, message}], one entry per field (union branches merged)."""
+    merged: dict[str, list[str]] = {}
+    for error in errors:
+        loc = list(error.get("loc", ()))
+        where = loc.pop(0) if loc and loc[0] in ("body", "query", "path", "header", "cookie") else "body"
+        parts: list[Any] = []
+        for part in loc:
+            if isinstance(part, str) and _TYPE_TAG.search(part):
+                break
+            parts.append(part)
+        if error.get("type") == "json_invalid":
+            field, message = "body", f"invalid JSON ({error.get('ctx', {}).get('error', 'decode error')})"
+        else:
+            field = _field_path(parts) or where
+            message = "unknown key" if error.get("type") == "extra_forbidden" else \
+                str(error.get("msg", "invalid")).removeprefix("Value error, ")
+        messages = merged.setdefault(field, [])
+        if message not in messages:
+            messages.append(message)
+    return [{"field": field, "message": " or ".join(messages)} for field, messages in merged.items()]
+
+
+def validated(model: type[BaseModel], data: dict[str, Any], prefix: str = "") -> BaseModel:
+    """``model`` validated from ``data`` (the same rules as the REST bodies), or FieldError naming each field."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as error:
+        problems = validation_problems(list(error.errors()))
+        if prefix:
+            problems = [{"field": prefix if p["field"] == "body" else f"{prefix}.{p['field']}",
+                         "message": p["message"]} for p in problems]
+        raise FieldError(problems=problems) from None
 
 
 class NotFoundError(KeyError):
@@ -53,14 +101,14 @@ class InjectedFault(RuntimeError):
 
 
 def check_speed(value: float | str | None) -> float | None:
-    """A run speed: a finite real-time factor > 0, or None / "max" for as fast as possible."""
+    """A run speed: a finite real-time factor in the runner's range, or None / "max" for as fast as possible."""
     if value is None or value == "max":
         return None
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise FieldError("speed", "must be a number > 0 or 'max'")
+        raise FieldError("speed", "must be a number or 'max'")
     value = float(value)
-    if not math.isfinite(value) or value <= 0:
-        raise FieldError("speed", "must be a finite number > 0 or 'max'")
+    if not math.isfinite(value) or not SPEED_FACTOR_MIN <= value <= SPEED_FACTOR_MAX:
+        raise FieldError("speed", f"must be a real-time factor {SPEED_FACTOR_MIN:g}..{SPEED_FACTOR_MAX:g} or 'max'")
     return value
 
 

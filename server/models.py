@@ -11,20 +11,63 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
-from nav_core.scenario import AircraftSpec
+from nav_core.scenario import (DT_MAX, DT_MIN, AircraftSpec, ControllerSpec, Coordinate, PositiveSpeed, PriorityClass,
+                               Strict, _integral)
 
 ModeName = Literal["normal", "faulty", "emergency", "obstacle", "moving_obstacle"]
 StatusName = Literal["active", "holding"]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegativeFinite = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Priority = Annotated[int, Field(strict=True, ge=0, le=1000, description="priority class: 0 = uncontrolled, 1..1000")]
+Priority = Annotated[PriorityClass, Field(description="priority class: 0 = uncontrolled, 1..1000")]
+SPEED_FACTOR_MIN, SPEED_FACTOR_MAX = 1e-3, 1e4     # real-time factors the runner can pace
+MAX_STEP_COUNT = 10_000
+AT_LEAST_ONE = {"minProperties": 1}                 # a PATCH must change something (in the schema too)
 
 
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+def _optional_without_null(schema: dict[str, Any]) -> None:
+    """Schema of a partial body: an optional field may be left out, but not sent as null."""
+    for prop in schema.get("properties", {}).values():
+        branches = prop.get("anyOf")
+        if branches and {"type": "null"} in branches:
+            rest = [b for b in branches if b != {"type": "null"}]
+            del prop["anyOf"]
+            if len(rest) == 1:
+                prop.update(rest[0])
+            else:
+                prop["anyOf"] = rest
+        if prop.get("default", 0) is None:
+            del prop["default"]
+
+
+def _not_null(value: Any, info: ValidationInfo) -> Any:
+    if value is None:
+        raise ValueError("must not be null (leave the field out to keep it)")
+    return value
+
+
+class PartialBody(Strict):
+    """A body whose fields are all optional: leave a field out to keep it; null and {} are refused, as in
+    the schema (``minProperties: 1``, no null branch)."""
+
+    _reject_null = field_validator("*", mode="before")(_not_null)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _something(cls, data: Any) -> Any:
+        if isinstance(data, dict) and not data:
+            raise ValueError(f"give at least one of {', '.join(cls.model_fields)}")
+        return data
+
+
+def _partial_schema(schema: dict[str, Any]) -> None:
+    _optional_without_null(schema)
+    schema.update(AT_LEAST_ONE)
+
+
+def _field_of(spec: type[BaseModel], name: str) -> Any:
+    """The annotation of one ControllerSpec field, made optional: one source for bounds and meaning."""
+    info = spec.model_fields[name]
+    return Annotated[info.annotation, *info.metadata] if info.metadata else info.annotation
 
 
 # ---------------------------------------------------------------------------- errors
@@ -39,45 +82,91 @@ class ErrorBody(BaseModel):
 
 # ---------------------------------------------------------------------------- requests
 class Point(Strict):
-    x: Finite
-    y: Finite
+    x: Coordinate
+    y: Coordinate
 
 
-class AircraftPatch(Strict):
+class AircraftPatch(PartialBody):
     """The operator's lever.  {"priority": 0} or {"priority": 0, "mode": "emergency"} declares an
-    emergency; a class >= 1 returns the aircraft to normal NF control."""
+    emergency; a class >= 1 returns the aircraft to normal NF control.  At least one field."""
+
+    model_config = ConfigDict(json_schema_extra=_partial_schema)
 
     priority: Priority | None = None
     mode: ModeName | None = None
     target: Point | None = None
-    speed: NonNegativeFinite | None = Field(default=None, description="desired speed, display units")
+    speed: PositiveSpeed | None = Field(default=None, description="desired speed u_d, display units")
+
+
+CLASS0_MODES_WITHOUT_FIX = ["faulty", "obstacle", "moving_obstacle"]
+# AircraftSpec's cross-field rules, in JSON Schema (OpenAPI 3.1) so generated clients know them:
+# a faulty aircraft or an obstacle is class 0 and needs no fix; everything else needs a target and a
+# speed > 0, an emergency is class 0 and normal control class >= 1.
+SPAWN_RULES = {"allOf": [{
+    "if": {"required": ["mode"], "properties": {"mode": {"enum": CLASS0_MODES_WITHOUT_FIX}}},
+    "then": {"required": ["priority"], "properties": {"priority": {"const": 0}}},
+    "else": {"required": ["target"], "properties": {"speed": {"exclusiveMinimum": 0}}, "allOf": [
+        {"if": {"required": ["mode"], "properties": {"mode": {"const": "emergency"}}},
+         "then": {"required": ["priority"], "properties": {"priority": {"const": 0}}}},
+        {"if": {"anyOf": [{"not": {"required": ["mode"]}}, {"properties": {"mode": {"const": "normal"}}}]},
+         "then": {"properties": {"priority": {"minimum": 1}}}},
+    ]},
+}]}
+
+
+def _spawn_schema(schema: dict[str, Any]) -> None:
+    _optional_without_null(schema)
+    schema.update(SPAWN_RULES)
 
 
 class SpawnRequest(AircraftSpec):
     """A new aircraft (same fields and rules as a scenario's aircraft entry)."""
 
+    model_config = ConfigDict(json_schema_extra=_spawn_schema)
 
-class ControllerPatch(Strict):
-    k: Annotated[float, Field(ge=1, allow_inf_nan=False)] | None = None
-    coop_threshold: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] | None = None
-    coop_max: NonNegativeFinite | None = None
-    eps: PositiveFinite | None = None
-    eps_omega: PositiveFinite | None = None
-    k_phi: PositiveFinite | None = None
+    _reject_null = field_validator("*", mode="before")(_not_null)
 
 
-class SimulationPatch(Strict):
-    speed: PositiveFinite | Literal["max"] | None = Field(default=None, description="real-time factor, or 'max'")
-    dt: PositiveFinite | None = Field(default=None, description="time step, s")
+class ControllerPatch(PartialBody):
+    """Controller gains to change (the bounds are the scenario file's, nav_core.scenario.ControllerSpec)."""
+
+    model_config = ConfigDict(json_schema_extra=_partial_schema)
+
+    k: _field_of(ControllerSpec, "k") | None = None
+    coop_threshold: _field_of(ControllerSpec, "coop_threshold") | None = None
+    coop_max: _field_of(ControllerSpec, "coop_max") | None = None
+    eps: _field_of(ControllerSpec, "eps") = None
+    eps_omega: _field_of(ControllerSpec, "eps_omega") | None = None
+    k_phi: _field_of(ControllerSpec, "k_phi") | None = None
+
+
+class SimulationPatch(PartialBody):
+    """Speed, time step and/or controller gains.  At least one field."""
+
+    model_config = ConfigDict(json_schema_extra=_partial_schema)
+
+    speed: Annotated[float, Field(ge=SPEED_FACTOR_MIN, le=SPEED_FACTOR_MAX, allow_inf_nan=False)] | Literal["max"] \
+        | None = Field(default=None, description="real-time factor, or 'max'")
+    dt: Annotated[float, Field(ge=DT_MIN, le=DT_MAX, allow_inf_nan=False)] | None = Field(
+        default=None, description="time step, s")
     controller: ControllerPatch | None = None
 
 
 class StepRequest(Strict):
-    count: Annotated[int, Field(strict=True, ge=1, le=10_000)] = 1
+    count: Annotated[int, BeforeValidator(_integral), Field(strict=True, ge=1, le=MAX_STEP_COUNT)] = 1
+
+
+def _load_schema(schema: dict[str, Any]) -> None:
+    _optional_without_null(schema)
+    schema["oneOf"] = [{"required": ["scenario"]}, {"required": ["inline"]}]
 
 
 class LoadRequest(Strict):
-    """Exactly one of ``scenario`` (a name from GET /api/scenarios) or ``inline`` (a scenario body)."""
+    """Exactly one of ``scenario`` (a name from GET /api/scenarios) or ``inline`` (a scenario body);
+    the route checks that rule (field ``scenario``), the schema states it (``oneOf``)."""
+
+    model_config = ConfigDict(json_schema_extra=_load_schema)
+    _reject_null = field_validator("*", mode="before")(_not_null)
 
     scenario: Annotated[str, Field(min_length=1, max_length=200)] | None = None
     inline: dict[str, Any] | None = None
@@ -86,9 +175,11 @@ class LoadRequest(Strict):
 
 # ---------------------------------------------------------------------------- responses
 class Health(BaseModel):
-    status: Literal["ok"]
+    status: Literal["ok", "degraded"] = Field(description='"degraded": the runner crashed or is down, or the '
+                                              "simulation paused after a failing step (see problems)")
     step: int
     time: float
+    problems: list[Problem] = Field(default_factory=list)
 
 
 class ScenarioInfo(BaseModel):
@@ -220,6 +311,8 @@ class SimulationState(RunState):
     achieved_rtf: float | None
     lagging: bool
     runner: bool
+    runner_error: str | None = Field(default=None, description="the runner's last crash (it restarts, paused), "
+                                     "until the next start")
     warnings: list[Problem] = Field(default_factory=list, description="what the scenario's sensing range "
                                          "cannot promise for its envelope (nav_core.feasibility)")
 

@@ -12,6 +12,7 @@ from collections import deque
 from dataclasses import dataclass
 
 LAG_LIMIT = 1.0                 # wall seconds the runner may fall behind before dropping time
+MAX_DUE = 100_000               # steps handed out at once (the runner re-reads the clock after MAX_BATCH_WALL)
 
 
 class Pacer:
@@ -35,9 +36,12 @@ class Pacer:
             self.anchor_wall, self.anchor_sim = now, sim_time + limit   # drop the excess
             self.last_clamp = now
             backlog = limit
+        if not (math.isfinite(backlog) and dt > 0 and math.isfinite(dt) and speed > 0):
+            self.anchor_wall, self.anchor_sim = now, sim_time      # nothing sensible to catch up: start over
+            return 0, 0.01
         if backlog + 1e-9 * dt >= dt:
-            return int(math.floor(backlog / dt + 1e-9)), 0.0
-        return 0, (dt - backlog) / speed
+            return int(min(math.floor(backlog / dt + 1e-9), MAX_DUE)), 0.0
+        return 0, min((dt - backlog) / speed, 1.0)
 
 
 @dataclass(frozen=True)

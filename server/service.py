@@ -42,8 +42,9 @@ from nav_core.state import Mode, in_world
 from .catalog import ScenarioCatalog
 # the errors and helpers are re-exported: callers import them from here with the service
 from .errors import (ConflictError, FieldError, InjectedFault, NotFoundError, ServiceBusy,  # noqa: F401
-                     check_finite, check_priority, check_speed, resolve_change)
+                     check_finite, check_priority, check_speed, resolve_change, validated)
 from .event_log import EventLog
+from .models import MAX_STEP_COUNT, AircraftPatch, SimulationPatch
 from .pacing import Pacer, RunnerStats, StepMeter  # noqa: F401
 from .snapshot import Snapshot, build_snapshot
 
@@ -53,7 +54,10 @@ COMMAND_PICKUP_TIMEOUT = 10.0   # s a caller waits for the runner to take its co
 COMMAND_RUN_TIMEOUT = 600.0     # s a caller waits for a taken command to finish (long manual steps)
 MAX_BATCH_WALL = 0.1            # s of stepping before the runner re-reads the clock
 IDLE_WAIT = 0.25                # s the paused runner sleeps between looks at its queue
-MAX_STEP_COUNT = 10_000
+DEFAULT_MAX_AIRCRAFT = 20_000  # aircraft in one world (nfatc serve --max-aircraft)
+RUNNER_RESTARTS = 5             # runner crashes tolerated within RUNNER_CRASH_WINDOW before it stays down
+RUNNER_CRASH_WINDOW = 60.0      # s of wall time
+RUNNER_RESTART_DELAY = 0.5      # s between a crash and the restart
 FIELD_SIZES = (8, 256)
 CONTROLLER_KEYS = ("k", "coop_threshold", "coop_max", "eps", "eps_omega", "k_phi")
 
@@ -67,6 +71,25 @@ def simulation_of(scenario: Scenario) -> Simulation:
         raise
     except ValueError as error:
         raise FieldError("scenario", f"cannot build the simulation: {error}") from None
+
+
+class NonFiniteState(ArithmeticError):
+    """A step produced NaN or inf in the world (rolled back like any failing step)."""
+
+
+def check_world_finite(sim: Simulation) -> None:
+    """NonFiniteState naming the first aircraft whose position, heading or speed is not finite."""
+    world = sim.world
+    bad = ~(np.isfinite(world.position).all(axis=1) & np.isfinite(world.heading) & np.isfinite(world.speed))
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        raise NonFiniteState(f"the step made the state of {rows.size} aircraft non-finite "
+                             f"(first: {world.callsign[rows[0]]}); rolled back")
+
+
+def _frames(error: BaseException) -> list[str]:
+    return [f"{Path(frame.filename).name}:{frame.lineno} in {frame.name}"
+            for frame in traceback.extract_tb(error.__traceback__)[-6:]]
 
 
 def _number(value: Any) -> float | None:
@@ -95,7 +118,7 @@ class SimulationService:
     """The one owner of the Simulation.  See the module docstring for the threading model."""
 
     def __init__(self, scenario: Scenario, speed: float | None = 1.0, paused: bool = False,
-                 store_dir: str | Path | None = None):
+                 store_dir: str | Path | None = None, max_aircraft: int = DEFAULT_MAX_AIRCRAFT):
         self._lock = threading.RLock()              # the simulation: held for a step or a command
         self._queue_lock = threading.Lock()         # the queue and the runner flag; taken after _lock
         self._queue: deque[Command] = deque()
@@ -103,6 +126,11 @@ class SimulationService:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._runner_alive = False
+        self._runner_wanted = False                 # start_runner was called and stop_runner was not
+        self._runner_crashes: deque[float] = deque()   # monotonic times of recent runner crashes
+        self._runner_error: str | None = None       # the last crash, while it is recent or the runner is down
+        self._stepper: threading.Thread | None = None  # a caller doing a multi-step request step by step
+        self.max_aircraft = int(max_aircraft)
         self.catalog = ScenarioCatalog(store_dir)
         self._log = EventLog()
         self._speed = check_speed(speed)
@@ -116,6 +144,7 @@ class SimulationService:
         self._version = 0
         self._snapshot: Snapshot | None = None
         self._snapshot_of: Simulation | None = None     # the simulation the latest snapshot shows
+        self._check_size(scenario)
         with self._lock:
             self._install(simulation_of(scenario), scenario)
             self._record([{"type": "scenario_loaded", "scenario": scenario.name, "source": "startup"}])
@@ -156,6 +185,7 @@ class SimulationService:
             if self._runner_alive:
                 return
             self._stop.clear()
+            self._runner_wanted = True
             with self._queue_lock:
                 self._runner_alive = True
             self._pacer.anchor(self._sim.world.time)
@@ -165,6 +195,7 @@ class SimulationService:
 
     def stop_runner(self, timeout: float = 2.0) -> None:
         thread = self._thread
+        self._runner_wanted = False
         self._stop.set()
         self._wake.set()
         if thread is not None and thread is not threading.current_thread():
@@ -174,36 +205,15 @@ class SimulationService:
         self._thread = None
 
     def _run(self) -> None:
+        """The runner: plays the clock until stopped.  An exception in it never ends it silently: it is
+        logged as an error event, the simulation is paused, and the loop starts again (see _crashed)."""
         try:
             while not self._stop.is_set():
-                self._wake.clear()
-                with self._lock:
-                    self._drain_locked()
-                    running, speed = self._running, self._speed
-                    dt, sim_time, timeline = self._sim.config.dt, self._sim.world.time, self._pacer.timeline
-                if not running:
-                    self._wake.wait(IDLE_WAIT)
-                    continue
-                if speed is None:
-                    with self._lock:
-                        self._drain_locked()
-                        if self._running and self._speed is None:
-                            self._step_locked()
-                    time.sleep(0)          # hand the GIL to the API threads between steps
-                    continue
-                due, wait = self._pacer.due(sim_time, dt, speed, time.monotonic())
-                if due == 0:
-                    self._wake.wait(min(wait, IDLE_WAIT))
-                    continue
-                batch_end = time.monotonic() + MAX_BATCH_WALL
-                for _ in range(due):
-                    with self._lock:
-                        self._drain_locked()
-                        if not self._running or self._speed != speed or self._pacer.timeline != timeline:
-                            break
-                        self._step_locked()
-                    if self._stop.is_set() or time.monotonic() > batch_end:
-                        break
+                try:
+                    self._run_once()
+                except Exception as error:
+                    if not self._crashed(error):
+                        return
         except BaseException:       # never leave callers waiting on a dead runner
             logger.exception("runner thread crashed")
             raise
@@ -212,6 +222,65 @@ class SimulationService:
                 with self._queue_lock:
                     self._runner_alive = False
                 self._drain_locked()
+
+    def _run_once(self) -> None:
+        """One look at the clock: drain commands, then step what is due (or wait)."""
+        self._wake.clear()
+        with self._lock:
+            self._drain_locked()
+            running, speed = self._running, self._speed
+            dt, sim_time, timeline = self._sim.config.dt, self._sim.world.time, self._pacer.timeline
+        if not running:
+            self._wake.wait(IDLE_WAIT)
+            return
+        if speed is None:
+            with self._lock:
+                self._drain_locked()
+                if self._running and self._speed is None:
+                    self._step_locked()
+            time.sleep(0)          # hand the GIL to the API threads between steps
+            return
+        due, wait = self._pacer.due(sim_time, dt, speed, time.monotonic())
+        if due == 0:
+            self._wake.wait(min(wait, IDLE_WAIT))
+            return
+        batch_end = time.monotonic() + MAX_BATCH_WALL
+        for _ in range(due):
+            with self._lock:
+                self._drain_locked()
+                if not self._running or self._speed != speed or self._pacer.timeline != timeline:
+                    break
+                self._step_locked()
+            if self._stop.is_set() or time.monotonic() > batch_end:
+                break
+
+    def _crashed(self, error: Exception) -> bool:
+        """The runner loop raised: log it (error event, status, health), pause, and say whether to go on.
+
+        It restarts after RUNNER_RESTART_DELAY unless it crashed RUNNER_RESTARTS times within
+        RUNNER_CRASH_WINDOW; then it stays down, and status and health say so."""
+        now = time.monotonic()
+        self._runner_crashes.append(now)
+        while self._runner_crashes and now - self._runner_crashes[0] > RUNNER_CRASH_WINDOW:
+            self._runner_crashes.popleft()
+        restart = len(self._runner_crashes) <= RUNNER_RESTARTS
+        message = f"{type(error).__name__}: {error}"
+        logger.error("runner crashed (%s); %s", message, "restarting it" if restart else "it stays down",
+                     exc_info=error)
+        try:
+            with self._lock:
+                self._running = False
+                self._runner_error = message if restart else \
+                    f"{message} (crashed {len(self._runner_crashes)} times in {RUNNER_CRASH_WINDOW:g} s; stopped)"
+                self._record([{"type": "error", "source": "runner", "message": message, "traceback": _frames(error),
+                               "runner": "restarted, simulation paused" if restart else "stopped"}])
+                self._pacer.anchor(self._sim.world.time)
+                self._publish()
+        except Exception:           # reporting must not kill the runner either
+            logger.exception("could not record the runner crash")
+        if restart:
+            self._stop.wait(RUNNER_RESTART_DELAY)
+        return restart
 
     # ------------------------------------------------------------------ commands
     def _submit(self, name: str, apply: Callable[[], Any], source: str = "api",
@@ -223,7 +292,9 @@ class SimulationService:
         """
         command = Command(name, apply, source, undo)
         with self._queue_lock:
-            queued = self._runner_alive and self._running and threading.current_thread() is not self._thread
+            me = threading.current_thread()
+            queued = me is not self._thread and me is not self._stepper and (
+                (self._runner_alive and self._running) or self._stepper is not None)
             if queued:
                 self._queue.append(command)
         if queued:
@@ -322,6 +393,7 @@ class SimulationService:
             if self.before_step is not None:
                 self.before_step(sim)
             sim.step()
+            check_world_finite(sim)
             if self._fault_countdown is not None:
                 self._fault_countdown -= 1
                 if self._fault_countdown <= 0:
@@ -340,8 +412,7 @@ class SimulationService:
         return True
 
     def _fail(self, error: Exception) -> None:
-        frames = [f"{Path(frame.filename).name}:{frame.lineno} in {frame.name}"
-                  for frame in traceback.extract_tb(error.__traceback__)[-6:]]
+        frames = _frames(error)
         message = f"{type(error).__name__}: {error}"
         logger.error("step %d failed, simulation paused: %s", self._sim.world.step_index + 1, message,
                      exc_info=error)
@@ -365,7 +436,14 @@ class SimulationService:
 
     # ------------------------------------------------------------------ run control
     def play(self, source: str = "api") -> dict[str, Any]:
+        """Start the clock (and the runner again, if it stopped after repeated crashes)."""
+        if self._runner_wanted and not self._runner_alive:
+            logger.warning("starting the runner again (%s)", self._runner_error)
+            self._runner_crashes.clear()
+            self.start_runner()
+
         def apply() -> None:
+            self._runner_error = None
             self._running = True
             self._error = None
             self._pacer.anchor(self._sim.world.time)
@@ -391,20 +469,37 @@ class SimulationService:
         return self._summary(snapshot)
 
     def step(self, count: int = 1, source: str = "api") -> dict[str, Any]:
-        """Advance ``count`` steps now (also while playing: the runner does them at once)."""
+        """Advance ``count`` steps now (also while playing), one step per command: other commands
+        interleave between them and a shutdown stops them; the result says how many were done."""
         if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or not 1 <= count <= MAX_STEP_COUNT:
             raise FieldError("count", f"must be an integer 1..{MAX_STEP_COUNT}")
+        failed = False
 
-        def apply() -> int:
-            self._error = None
-            done = 0
-            for _ in range(int(count)):
-                if not self._step_locked():
-                    break
-                done += 1
-            return done
-        done, snapshot = self._submit("step", apply, source, undo=False)   # each step undoes itself
-        return self._summary(snapshot, steps_done=done)
+        def one_step() -> bool:
+            nonlocal failed
+            if done == 0:
+                self._error = None
+            failed = not self._step_locked()
+            return not failed
+
+        done, snapshot = 0, None
+        me = threading.current_thread()
+        with self._queue_lock:
+            stepper = self._stepper is None and not self._runner_alive
+            if stepper:
+                self._stepper = me          # others queue their commands; we drain them between steps
+        try:
+            while done < count and not failed and not self._stop.is_set():
+                ok, snapshot = self._submit("step", one_step, source, undo=False)   # each step undoes itself
+                done += int(ok)
+                time.sleep(0)
+        finally:
+            if stepper:
+                with self._lock:
+                    with self._queue_lock:
+                        self._stepper = None
+                    self._drain_locked()
+        return self._summary(snapshot or self.snapshot(), steps_done=done)
 
     def reset(self, source: str = "api") -> dict[str, Any]:
         """Back to t = 0 of the scenario currently loaded (as loaded)."""
@@ -423,7 +518,13 @@ class SimulationService:
             scenario = parse_scenario(scenario)
         elif not isinstance(scenario, Scenario):
             raise FieldError("scenario", "must be a scenario name or a scenario")
+        self._check_size(scenario)
         return self._swap(scenario, simulation_of(scenario), paused, "scenario_loaded", source)
+
+    def _check_size(self, scenario: Scenario) -> None:
+        if len(scenario.aircraft) > self.max_aircraft:
+            raise FieldError("aircraft", f"{len(scenario.aircraft)} aircraft exceed the service's limit of "
+                             f"{self.max_aircraft} (nfatc serve --max-aircraft)")
 
     def _swap(self, scenario: Scenario, sim: Simulation, paused: bool | None, kind: str,
               source: str) -> dict[str, Any]:
@@ -438,13 +539,12 @@ class SimulationService:
     def configure(self, dt: float | None = None, controller: dict[str, float] | None = None,
                   source: str = "api") -> dict[str, Any]:
         """Change the time step and/or controller gains of the running simulation (reset restores them)."""
-        if dt is not None:
-            dt = check_finite("dt", dt, 0.0, strict=True)
-        changes: dict[str, float] = {}
-        for key, value in (controller or {}).items():
-            if key not in CONTROLLER_KEYS:
-                raise FieldError(f"controller.{key}", "unknown key")
-            changes[key] = check_finite(f"controller.{key}", value)
+        body: dict[str, Any] = {} if dt is None else {"dt": dt}
+        if controller:
+            body["controller"] = controller
+        patch = validated(SimulationPatch, body)          # the REST body's bounds, whoever calls
+        dt = patch.dt
+        changes = patch.controller.model_dump(exclude_none=True) if patch.controller else {}
 
         def apply() -> None:
             config = self._sim.config
@@ -480,21 +580,13 @@ class SimulationService:
         in the world now and step k is the first step computed with it.  KeyError (NotFoundError)
         for an unknown callsign, ValueError (FieldError) for a bad value: nothing changed then.
         """
-        if priority is None and mode is None and target is None and speed is None:
-            raise FieldError("body", "give at least one of priority, mode, target, speed")
-        if priority is not None:
-            priority = check_priority(priority)
-        mode_code = None
-        if mode is not None:
-            if mode not in MODE_BY_NAME:
-                raise FieldError("mode", f"must be one of {', '.join(MODE_BY_NAME)}")
-            mode_code = MODE_BY_NAME[mode]
-        goal = None
-        if target is not None:
-            x, y = (target["x"], target["y"]) if isinstance(target, dict) else target
-            goal = (check_finite("target.x", x), check_finite("target.y", y))
-        if speed is not None:
-            speed = check_finite("speed", speed, 0.0)
+        if target is not None and not isinstance(target, dict):
+            target = {"x": target[0], "y": target[1]} if len(target) == 2 else target
+        given = {"priority": priority, "mode": mode, "target": target, "speed": speed}
+        patch = validated(AircraftPatch, {key: value for key, value in given.items() if value is not None})
+        priority, speed = patch.priority, patch.speed
+        mode_code = None if patch.mode is None else MODE_BY_NAME[patch.mode]
+        goal = None if patch.target is None else (patch.target.x, patch.target.y)
 
         def apply() -> int:
             index = self._index(callsign)
@@ -531,14 +623,17 @@ class SimulationService:
         def apply() -> None:
             params, world = self._sim.config.params, self._sim.world
             R_w, R_s = params.workspace_radius, params.sensing_radius
+            if 2 * spec.radius >= R_s:
+                raise FieldError("radius", f"must be < sensing range / 2 ({R_s / 2:g})")
+            present = np.flatnonzero(in_world(world))
+            if present.size >= self.max_aircraft:
+                raise ConflictError("aircraft", f"the sector holds the service's limit of {self.max_aircraft} "
+                                    "aircraft (nfatc serve --max-aircraft)")
             if math.hypot(spec.x, spec.y) + spec.radius >= R_w:
                 raise FieldError("x", f"({spec.x:g}, {spec.y:g}) is outside the sector "
                                  f"(|q| + radius must be < sector radius {R_w:g})")
             if spec.target is not None and math.hypot(spec.target.x, spec.target.y) + spec.radius >= R_w:
                 raise FieldError("target", f"({spec.target.x:g}, {spec.target.y:g}) is outside the sector")
-            if 2 * spec.radius >= R_s:
-                raise FieldError("radius", f"must be < sensing range / 2 ({R_s / 2:g})")
-            present = np.flatnonzero(in_world(world))
             if np.any(world.callsign[present] == spec.callsign):
                 raise ConflictError("callsign", f"an aircraft {spec.callsign!r} is already in the sector")
             gap = np.hypot(world.position[present, 0] - spec.x, world.position[present, 1] - spec.y) \
@@ -630,6 +725,21 @@ class SimulationService:
         return self.catalog.add(scenario)
 
     # ------------------------------------------------------------------ status
+    def health(self) -> dict[str, Any]:
+        """The body of GET /api/health: "ok", or "degraded" with the reasons."""
+        snapshot = self.snapshot()
+        problems = []
+        if self._runner_wanted and not self._runner_alive:
+            problems.append({"field": "runner", "message": "the runner is down" +
+                             (f": {self._runner_error}" if self._runner_error else "")})
+        elif self._runner_error and self._runner_crashes and \
+                time.monotonic() - self._runner_crashes[-1] < RUNNER_CRASH_WINDOW:
+            problems.append({"field": "runner", "message": f"the runner crashed and was restarted: {self._runner_error}"})
+        if snapshot.error:
+            problems.append({"field": "simulation", "message": f"paused after a failing step: {snapshot.error}"})
+        return {"status": "degraded" if problems else "ok", "step": snapshot.step, "time": snapshot.time,
+                "problems": problems}
+
     def status(self) -> dict[str, Any]:
         """The body of GET /api/simulation."""
         snapshot, stats = self.snapshot(), self.runner_stats()
@@ -652,6 +762,7 @@ class SimulationService:
                           "snapshot_ms": stats.snapshot_ms},
             "steps_per_second": stats.steps_per_second if running else None,
             "achieved_rtf": achieved, "lagging": lagging, "runner": self._runner_alive,
+            "runner_error": self._runner_error,
             "warnings": self._warnings,
         }
 

@@ -52,7 +52,7 @@ def spawn_body(**changes: Any) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------- reads
 def test_health_and_viewer_and_docs(client: TestClient) -> None:
-    assert client.get("/api/health").json() == {"status": "ok", "step": 0, "time": 0.0}
+    assert client.get("/api/health").json() == {"status": "ok", "step": 0, "time": 0.0, "problems": []}
     assert client.get("/api/viewer").json() == {"port": 8123}
     client.app.state.viewer_port = None
     assert client.get("/api/viewer").json() == {"port": None}

@@ -112,7 +112,7 @@ def test_bad_changes_raise_and_change_nothing(service: SimulationService) -> Non
     before = service.snapshot()
     with pytest.raises(KeyError):
         service.patch_aircraft("NOPE", priority=1)
-    bad_calls = [dict(priority=-1), dict(priority=1.0), dict(priority=True), dict(mode="bogus"),
+    bad_calls = [dict(priority=-1), dict(priority=1.5), dict(priority="1"), dict(priority=True), dict(mode="bogus"),
                  dict(priority=1, mode="emergency"), dict(target=(float("nan"), 0.0)), dict(target=(40.0, 0.0)),
                  dict(speed=float("inf")), dict(speed=-1.0), dict(priority=0, target=(99.0, 0.0)), dict()]
     for kwargs in bad_calls:
