@@ -2,6 +2,7 @@
 #   docker build -t nfatc .
 #   docker run --rm -p 8000:8000 -p 8080:8080 nfatc
 #   docker run --rm -p 8000:8000 -p 8080:8080 nfatc nfatc serve --host 0.0.0.0 --scenario stream_crossing
+# Bound to 0.0.0.0, changes need the operator token: -e NFATC_TOKEN=... or the one printed in the log.
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \

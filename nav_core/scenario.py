@@ -46,13 +46,14 @@ MAX_EVENTS = 100_000
 MAX_DESCRIPTION = 4000      # characters
 
 
-def _integral(value: Any) -> Any:
+def integral_number(value: Any) -> Any:
     """JSON Schema's integer admits 4799.0; accept an integral float as that integer (never a bool or a string)."""
     if isinstance(value, float) and value.is_integer() and abs(value) < 2 ** 53:
         return int(value)
     return value
 
 
+AircraftTypeName = Literal[tuple(AIRCRAFT_TYPES)]  # type: ignore[valid-type]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -67,8 +68,7 @@ TimeStep = Annotated[float, Field(ge=DT_MIN, le=DT_MAX, allow_inf_nan=False)]
 Duration = Annotated[float, Field(gt=0, le=MAX_DURATION, allow_inf_nan=False)]
 Instant = Annotated[float, Field(ge=0, le=MAX_DURATION, allow_inf_nan=False)]
 Seconds = Annotated[float, Field(gt=0, le=MAX_DURATION, allow_inf_nan=False)]
-Integer = Annotated[int, BeforeValidator(_integral), Field(strict=True)]
-PriorityClass = Annotated[int, BeforeValidator(_integral), Field(strict=True, ge=0, le=1000)]
+PriorityClass = Annotated[int, Field(strict=True, ge=0, le=1000), BeforeValidator(integral_number)]
 ModeName = Literal["normal", "faulty", "emergency", "obstacle", "moving_obstacle"]
 MODE_BY_NAME = {"normal": Mode.NORMAL, "faulty": Mode.FAULTY, "emergency": Mode.EMERGENCY,
                 "obstacle": Mode.OBSTACLE, "moving_obstacle": Mode.MOVING_OBSTACLE}
@@ -103,7 +103,7 @@ class ControllerSpec(Strict):
     lookahead: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] | None = None      # s; None: from the envelope (90 deg turn + reaction, >= 120 s)
     margin: Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] = 0.15   # fraction of r_i + r_j
     reaction_time: Annotated[float, Field(ge=0, le=600, allow_inf_nan=False)] | None = None   # s; None: 10 (atc), 0 (unitless)
-    headings: Annotated[int, BeforeValidator(_integral), Field(strict=True, ge=4, le=180)] = 24
+    headings: Annotated[int, Field(strict=True, ge=4, le=180), BeforeValidator(integral_number)] = 24
     guidance_radius: Length | None = None   # length; None: 2 x the largest r_i + r_j (at most R_s)
     reciprocal: bool = False               # True: equal classes plan to share each conflict half and half
     stall_window: Seconds | None = None   # s; None: 300 s (atc: about one full orbit), 5 s (unitless)
@@ -160,7 +160,7 @@ class AircraftSpec(Strict):
     on_arrival: Literal["hold", "exit"] = "hold"
     profile: Literal["unicycle", "aircraft"] | None = None
     # per-aircraft envelope (aircraft profile): a bundled type, and/or single values over it
-    type: Annotated[str, Field(max_length=32)] | None = None   # a key of nav_core.aircraft_types.AIRCRAFT_TYPES
+    type: AircraftTypeName | None = None  # a key of nav_core.aircraft_types.AIRCRAFT_TYPES
     speed_min: Speed | None = None
     speed_max: PositiveSpeed | None = None
     acceleration_max: Rate | None = None
@@ -174,8 +174,6 @@ class AircraftSpec(Strict):
             raise ValueError("priority 0 needs a class-0 mode (emergency, faulty, obstacle, moving_obstacle)")
         if mode != "normal" and self.priority != 0:
             raise ValueError(f"mode {mode} is class 0: priority must be 0")
-        if self.type is not None and self.type not in AIRCRAFT_TYPES:
-            raise ValueError(f"type: unknown aircraft type {self.type!r} (known: {', '.join(AIRCRAFT_TYPES)})")
         if mode in ("normal", "emergency"):
             if self.target is None:
                 raise ValueError(f"target is required for mode {mode}")
@@ -284,6 +282,8 @@ def problems_of(error: ValidationError) -> list[dict[str, str]]:
         message = item["msg"].removeprefix("Value error, ")
         if item["type"] == "extra_forbidden":
             message = "unknown key"
+        elif item["type"] == "literal_error" and "input" in item:
+            message = f"{item.get('input')!r}: {message[0].lower()}{message[1:]}"
         loc = tuple(part for part in item["loc"] if not _is_union_member(part))
         field = _field_name(loc)
         if loc != tuple(item["loc"]):

@@ -25,19 +25,31 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match, Mount
 
-from nav_core.scenario import ScenarioError
+from nav_core.scenario import Scenario, ScenarioError
 
 from .models import (AircraftPatch, AircraftPatchResult, AircraftState, ErrorBody, EventsPage, FieldGrid, Health,
                      LoadRequest, ModeName, Removed, RunState, ScenarioInfo, SimulationPatch, SimulationState,
                      SpawnRequest, StatusName, StepRequest, ViewerInfo)
 from .errors import validation_problems
+from .limits import DEFAULT_MAX_BODY, BodySizeLimit
 from .service import ConflictError, FieldError, NotFoundError, ServiceBusy, SimulationService
+from .security import AccessPolicy, install_security
 from .snapshot import Snapshot
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 STREAM_MAX_HZ = 10.0
-ERRORS: dict[int | str, dict[str, Any]] = {404: {"model": ErrorBody}, 409: {"model": ErrorBody},
-                                           422: {"model": ErrorBody}}
+# every error a route can answer with, so that clients generated from the OpenAPI schema know them all
+ERRORS: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorBody, "description": "the body is not a JSON document (bad bytes, too deep, too long a number)"},
+    401: {"model": ErrorBody, "description": "a mutation without the operator token (when one is required)"},
+    403: {"model": ErrorBody, "description": "a mutation from a page whose Origin is not allowed"},
+    404: {"model": ErrorBody, "description": "unknown callsign, scenario or run"},
+    409: {"model": ErrorBody, "description": "duplicate, overlap, name taken, a limit reached"},
+    413: {"model": ErrorBody, "description": "request body larger than the limit"},
+    415: {"model": ErrorBody, "description": "a mutation that is not JSON and carries no token (cross-site form)"},
+    422: {"model": ErrorBody, "description": "an invalid value (names the field)"},
+    503: {"model": ErrorBody, "description": "the simulation did not take the command in time; nothing changed"},
+}
 
 
 # ---------------------------------------------------------------------------- error bodies
@@ -286,6 +298,31 @@ def _stream_route(app: FastAPI, service: SimulationService) -> None:
             watcher.cancel()
 
 
+def _document_scenario_bodies(app: FastAPI) -> None:
+    """State the Scenario schema where a scenario is sent (POST /api/scenarios, the ``inline`` of a
+    load).  Those bodies are taken as plain JSON and validated by the service on a worker thread (a
+    20k-aircraft scenario must not hold the event loop), so FastAPI would otherwise document them as
+    free-form objects and clients could not know the rules."""
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = build()
+        scenario = Scenario.model_json_schema(ref_template="#/components/schemas/{model}")
+        components = schema.setdefault("components", {}).setdefault("schemas", {})
+        components.update(scenario.pop("$defs", {}))
+        components["Scenario"] = scenario
+        reference = {"$ref": "#/components/schemas/Scenario"}
+        body = schema["paths"]["/api/scenarios"]["post"]["requestBody"]["content"]["application/json"]
+        body["schema"] = {**reference, "description": "a scenario, as in scenarios/*.yaml"}
+        components["LoadRequest"]["properties"]["inline"] = {**reference, "description": "a scenario body"}
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
 def _api_fallback(app: FastAPI) -> None:
     """Requests under /api that no route takes: 405 with the path's real Allow header when the path
     exists with other methods, else 404; never handed to the static console mount."""
@@ -308,14 +345,19 @@ def _api_fallback(app: FastAPI) -> None:
     unmatched_route = app.router.routes[-1]
 
 
-def create_app(service: SimulationService, viewer_port: int | None = None) -> FastAPI:
-    """The FastAPI app around one service.  ``app.state.viewer_port`` may be set later."""
+def create_app(service: SimulationService, viewer_port: int | None = None,
+               policy: AccessPolicy | None = None, max_body: int = DEFAULT_MAX_BODY) -> FastAPI:
+    """The FastAPI app around one service.  ``app.state.viewer_port`` may be set later.
+
+    ``policy`` is enforced by :func:`server.security.install_security` (token, CSRF, Origin, Host);
+    without one (tests, embedding) the app has no access control -- ``nfatc serve`` always gives one."""
     app = FastAPI(title="NF-ATC", version="0.1.0",
                   description="Live air-traffic-control simulation with decentralised, prioritised "
                               "navigation functions.  Display units are the scenario's.")
     app.state.service = service
     app.state.viewer_port = viewer_port
     install_error_handlers(app)
+    app.add_middleware(BodySizeLimit, max_bytes=max_body)
 
     api = APIRouter(prefix="/api")
     api.include_router(_simulation_router(service))
@@ -330,6 +372,9 @@ def create_app(service: SimulationService, viewer_port: int | None = None) -> Fa
     app.include_router(api)
     _stream_route(app, service)
     _api_fallback(app)
+    _document_scenario_bodies(app)
+    if policy is not None:
+        install_security(app, policy, console_index=WEB_DIR / "index.html")
     if WEB_DIR.is_dir():
         app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="console")
     return app

@@ -1,5 +1,6 @@
 """The scenario catalogue: the bundled scenario files plus uploaded ones (in memory, and as YAML in a
-store directory when one is given, so they survive a restart).
+store directory when one is given, so they survive a restart), within limits on the number of
+uploads, the size of one and their total size.
 """
 
 from __future__ import annotations
@@ -10,24 +11,33 @@ from pathlib import Path
 
 from nav_core.scenario import Scenario, ScenarioError, bundled_scenarios, dump_scenario, load_scenario
 
-from .errors import ConflictError, NotFoundError
+from .errors import ConflictError, FieldError, NotFoundError
 
 logger = logging.getLogger("nfatc.service")
+
+MAX_UPLOADS = 200                       # uploaded scenarios kept
+MAX_UPLOAD_BYTES = 4 * 1024 * 1024      # one uploaded scenario, as JSON
+MAX_UPLOAD_TOTAL = 64 * 1024 * 1024     # all uploaded scenarios together
 
 
 class ScenarioCatalog:
     """Bundled scenario files plus uploaded ones (in memory, and as YAML in ``store_dir`` if given)."""
 
-    def __init__(self, store_dir: str | Path | None = None):
+    def __init__(self, store_dir: str | Path | None = None, max_uploads: int = MAX_UPLOADS,
+                 max_upload_bytes: int = MAX_UPLOAD_BYTES, max_upload_total: int = MAX_UPLOAD_TOTAL):
         self._lock = threading.Lock()
         self._uploaded: dict[str, tuple[Scenario, str]] = {}
+        self._sizes: dict[str, int] = {}
+        self.max_uploads, self.max_upload_bytes, self.max_upload_total = max_uploads, max_upload_bytes, max_upload_total
         self._parsed: dict[Path, tuple[float, Scenario]] = {}
         self.store_dir = Path(store_dir) if store_dir is not None else None
         if self.store_dir is not None:
             self.store_dir.mkdir(parents=True, exist_ok=True)
             for path in sorted(self.store_dir.glob("*.yaml")):
                 try:
-                    self._uploaded[path.stem] = (load_scenario(path), "stored")
+                    scenario = load_scenario(path)
+                    self._uploaded[path.stem] = (scenario, "stored")
+                    self._sizes[path.stem] = len(scenario.model_dump_json(exclude_none=True))
                 except ScenarioError as error:
                     logger.warning("skipping stored scenario %s: %s", path.name, error)
 
@@ -64,9 +74,20 @@ class ScenarioCatalog:
         raise NotFoundError("scenario", f"no scenario named {name!r}")
 
     def add(self, scenario: Scenario) -> dict[str, str]:
+        size = len(scenario.model_dump_json(exclude_none=True))
+        if size > self.max_upload_bytes:
+            raise FieldError("body", f"the scenario is {size} bytes as JSON; an upload may have at most "
+                             f"{self.max_upload_bytes}")
         with self._lock:
             if scenario.name in self._uploaded or scenario.name in bundled_scenarios():
                 raise ConflictError("name", f"a scenario named {scenario.name!r} already exists")
+            if len(self._uploaded) >= self.max_uploads:
+                raise ConflictError("name", f"the store holds its limit of {self.max_uploads} uploaded scenarios")
+            total = sum(self._sizes.values()) + size
+            if total > self.max_upload_total:
+                raise ConflictError("body", f"uploaded scenarios would take {total} bytes; the store's limit is "
+                                    f"{self.max_upload_total}")
+            self._sizes[scenario.name] = size
             source = "uploaded"
             if self.store_dir is not None:
                 dump_scenario(scenario, self.store_dir / f"{scenario.name}.yaml")

@@ -35,6 +35,22 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--paused", action="store_true", help="load the scenario but do not start the clock")
     serve.add_argument("--scenario-store", default=None, metavar="DIR",
                        help="directory where uploaded scenarios are kept (as YAML) across restarts")
+    serve.add_argument("--viewer-host", default=None, help="address the 3D viewer binds to (default: --host)")
+    limits = serve.add_argument_group("limits")
+    limits.add_argument("--max-aircraft", type=int, default=20_000, metavar="N",
+                        help="aircraft one world may hold (loads and spawns beyond it are refused)")
+    limits.add_argument("--max-body-mb", type=float, default=16.0, metavar="MB", help="largest request body")
+    limits.add_argument("--max-uploads", type=int, default=200, metavar="N", help="uploaded scenarios kept")
+    access = serve.add_argument_group("access control", "reads never need the token; changes do when it is "
+                                                        "required (always when bound beyond loopback)")
+    access.add_argument("--token", default=None, help="the operator token (default: $NFATC_TOKEN; generated and "
+                                                      "printed once when bound beyond loopback or --require-token)")
+    access.add_argument("--require-token", action="store_true", help="require the token on loopback too")
+    access.add_argument("--no-token", action="store_true", help="no token (loopback only; ignores $NFATC_TOKEN)")
+    access.add_argument("--trusted-host", action="append", default=[], metavar="NAME",
+                        help="a Host name clients may use besides localhost/127.0.0.1/::1 (repeatable)")
+    access.add_argument("--allowed-origin", action="append", default=[], metavar="ORIGIN",
+                        help="a web origin (http://host:port) allowed to send commands (repeatable)")
     return parser
 
 

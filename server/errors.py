@@ -47,6 +47,8 @@ def validation_problems(errors: list[dict[str, Any]]) -> list[dict[str, str]]:
             field = _field_path(parts) or where
             message = "unknown key" if error.get("type") == "extra_forbidden" else \
                 str(error.get("msg", "invalid")).removeprefix("Value error, ")
+            if error.get("type") == "literal_error" and "input" in error:
+                message = f"{str(error.get('input'))[:40]!r}: {message[0].lower()}{message[1:]}"
         messages = merged.setdefault(field, [])
         if message not in messages:
             messages.append(message)

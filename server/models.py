@@ -14,7 +14,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from nav_core.scenario import (DT_MAX, DT_MIN, AircraftSpec, ControllerSpec, Coordinate, PositiveSpeed, PriorityClass,
-                               Strict, _integral)
+                               Strict, integral_number)
 
 ModeName = Literal["normal", "faulty", "emergency", "obstacle", "moving_obstacle"]
 StatusName = Literal["active", "holding"]
@@ -153,7 +153,7 @@ class SimulationPatch(PartialBody):
 
 
 class StepRequest(Strict):
-    count: Annotated[int, BeforeValidator(_integral), Field(strict=True, ge=1, le=MAX_STEP_COUNT)] = 1
+    count: Annotated[int, Field(strict=True, ge=1, le=MAX_STEP_COUNT), BeforeValidator(integral_number)] = 1
 
 
 def _load_schema(schema: dict[str, Any]) -> None:

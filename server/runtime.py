@@ -4,13 +4,17 @@ Owns process start-up and shut-down only: argument checks (a bad --scenario or -
 line and returns 2 before anything starts), building the service and the app, starting the
 optional viser viewer, running uvicorn in the main thread, and a clean stop on Ctrl-C / SIGTERM
 (uvicorn's graceful shutdown is capped at one second; the runner and the viewer are stopped after
-it) with exit code 0.
+it) with exit code 0.  The access policy (:func:`policy_from_args`) comes from the arguments: a
+server bound beyond loopback always requires an operator token, generated and printed once on
+stderr when none is given.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
+import secrets
 import signal
 import sys
 from types import FrameType
@@ -19,10 +23,13 @@ from typing import Any
 from nav_core.scenario import ScenarioError, load_scenario
 
 from .api import create_app
+from .security import (AccessPolicy, TokenRedactingFilter, build_policy, check_token, is_loopback,
+                       origins_of)
 from .service import FieldError, SimulationService, check_speed
 
 logger = logging.getLogger("nfatc.serve")
 GRACEFUL_SHUTDOWN_S = 1
+TOKEN_ENV = "NFATC_TOKEN"
 
 
 def parse_speed(text: str) -> float | None:
@@ -35,12 +42,55 @@ def parse_speed(text: str) -> float | None:
         raise ValueError(f"--speed must be a number > 0 or 'max', not {text!r}") from None
 
 
+def policy_from_args(args: argparse.Namespace) -> AccessPolicy:
+    """The access policy of ``nfatc serve`` (ValueError naming the bad argument).
+
+    The token is --token, else $NFATC_TOKEN (unless --no-token).  It is required when one is given,
+    with --require-token, and always when the API or the viewer binds beyond loopback; a required
+    token that was not given is generated and printed once on stderr."""
+    host = str(args.host)
+    viewer_host = getattr(args, "viewer_host", None) or host
+    viewer_port = int(getattr(args, "viewer_port", 0) or 0)
+    if not host.strip() or not viewer_host.strip():
+        raise ValueError("--host and --viewer-host must not be empty")
+    beyond_loopback = not is_loopback(host) or bool(viewer_port and not is_loopback(viewer_host))
+    token = getattr(args, "token", None)
+    if getattr(args, "no_token", False):
+        if beyond_loopback:
+            raise ValueError(f"--no-token is not allowed when serving beyond loopback (--host {host}, "
+                             f"--viewer-host {viewer_host}); give --token or let nfatc serve generate one")
+        if token is not None or getattr(args, "require_token", False):
+            raise ValueError("--no-token contradicts --token and --require-token")
+    elif token is None:
+        token = os.environ.get(TOKEN_ENV) or None
+    if token is not None:
+        try:
+            check_token(token)
+        except ValueError as error:
+            raise ValueError(f"--token / ${TOKEN_ENV}: {error}") from None
+    required = token is not None or bool(getattr(args, "require_token", False)) or beyond_loopback
+    generated = required and token is None
+    if generated:
+        token = secrets.token_urlsafe(24)
+    try:
+        policy = build_policy(host=host, port=int(args.port), viewer_host=viewer_host, viewer_port=viewer_port,
+                              token=token, require_token=required,
+                              trusted_hosts=getattr(args, "trusted_host", None) or (),
+                              allowed_origins=getattr(args, "allowed_origin", None) or ())
+    except ValueError as error:      # pydantic's ValidationError is a ValueError
+        messages = [e.get("msg", str(e)) for e in getattr(error, "errors", lambda: [])()] or [str(error)]
+        raise ValueError("; ".join(m.removeprefix("Value error, ") for m in messages)) from None
+    if generated:
+        print(f"nfatc serve: access token: {token}", file=sys.stderr, flush=True)
+    return policy
+
+
 def _fail(message: str) -> int:
     print(f"nfatc serve: {' '.join(message.split())}", file=sys.stderr)
     return 2
 
 
-def start_viewer(service: SimulationService, host: str, port: int) -> Any | None:
+def start_viewer(service: SimulationService, host: str, port: int, token: str | None = None) -> Any | None:
     """The viser viewer, started; None (with a warning) if it is not available or fails to start."""
     try:
         from .viewer import ViserViewer
@@ -48,7 +98,7 @@ def start_viewer(service: SimulationService, host: str, port: int) -> Any | None
         logger.warning("3D viewer not available (%s); serving without it", error)
         return None
     try:
-        viewer = ViserViewer(service, host=host, port=port)
+        viewer = ViserViewer(service, host=host, port=port, token=token)
         viewer.start()
     except Exception as error:    # the API is still useful without the viewer
         logger.warning("3D viewer did not start on port %d (%s); serving without it", port, error)
@@ -62,6 +112,11 @@ def serve_command(args: argparse.Namespace) -> int:
         speed = parse_speed(str(args.speed))
     except ValueError as error:
         return _fail(str(error))
+    for name, low in (("max_aircraft", 1), ("max_uploads", 0)):
+        if getattr(args, name) < low:
+            return _fail(f"--{name.replace('_', '-')} must be >= {low}, not {getattr(args, name)}")
+    if not 0.001 <= args.max_body_mb <= 1024:
+        return _fail(f"--max-body-mb must be in 0.001..1024, not {args.max_body_mb:g}")
     for name in ("port", "viewer_port"):
         value = getattr(args, name)
         if not 0 <= value <= 65535:
@@ -70,10 +125,15 @@ def serve_command(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario)
     except ScenarioError as error:
         return _fail(f"bad --scenario {args.scenario!r}: {error}")
+    try:
+        policy = policy_from_args(args)
+    except ValueError as error:
+        return _fail(str(error))
 
     try:
         service = SimulationService(scenario, speed=speed, paused=bool(args.paused),
-                                    store_dir=getattr(args, "scenario_store", None))
+                                    store_dir=getattr(args, "scenario_store", None),
+                                    max_aircraft=args.max_aircraft, max_uploads=args.max_uploads)
     except (FieldError, OSError) as error:
         return _fail(f"bad --scenario {args.scenario!r}: {error}")
 
@@ -93,15 +153,23 @@ def serve_command(args: argparse.Namespace) -> int:
     viewer = None
     exit_code = 0
     try:
+        viewer_host = getattr(args, "viewer_host", None) or args.host
         if args.viewer_port:
-            viewer = start_viewer(service, args.host, args.viewer_port)
-        app = create_app(service, viewer_port=getattr(viewer, "port", None) if viewer is not None else None)
+            viewer = start_viewer(service, viewer_host, args.viewer_port, token=policy.token)
+        if viewer is not None and viewer.port != args.viewer_port:     # viser took another free port
+            policy = policy.model_copy(update={"allowed_origins": [
+                *policy.allowed_origins, *origins_of(viewer_host, viewer.port)]})
+        app = create_app(service, viewer_port=getattr(viewer, "port", None) if viewer is not None else None,
+                         policy=policy, max_body=int(args.max_body_mb * 1024 * 1024))
         config = uvicorn.Config(app, host=args.host, port=args.port, log_level="info", lifespan="off",
                                 timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
         server = uvicorn.Server(config)
+        for name in ("uvicorn.error", "uvicorn.access"):      # the stream's ?token= stays out of the logs
+            logging.getLogger(name).addFilter(TokenRedactingFilter())
         service.start_runner()
-        logger.info("serving %s on http://%s:%d (speed %s, %s)", scenario.name, args.host, args.port,
-                    "max" if speed is None else f"{speed:g}", "paused" if args.paused else "running")
+        logger.info("serving %s on http://%s:%d (speed %s, %s; %s)", scenario.name, args.host, args.port,
+                    "max" if speed is None else f"{speed:g}", "paused" if args.paused else "running",
+                    "changes need the operator token" if policy.require_token else "no token")
         if not stop_requested:
             try:
                 server.run()

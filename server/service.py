@@ -39,7 +39,7 @@ from nav_core.scenario import (MODE_BY_NAME, AircraftSpec, Scenario, ScenarioErr
                                build_simulation, parse_scenario, problems_of)
 from nav_core.state import Mode, in_world
 
-from .catalog import ScenarioCatalog
+from .catalog import MAX_UPLOADS, ScenarioCatalog
 # the errors and helpers are re-exported: callers import them from here with the service
 from .errors import (ConflictError, FieldError, InjectedFault, NotFoundError, ServiceBusy,  # noqa: F401
                      check_finite, check_priority, check_speed, resolve_change, validated)
@@ -118,7 +118,8 @@ class SimulationService:
     """The one owner of the Simulation.  See the module docstring for the threading model."""
 
     def __init__(self, scenario: Scenario, speed: float | None = 1.0, paused: bool = False,
-                 store_dir: str | Path | None = None, max_aircraft: int = DEFAULT_MAX_AIRCRAFT):
+                 store_dir: str | Path | None = None, max_aircraft: int = DEFAULT_MAX_AIRCRAFT,
+                 max_uploads: int = MAX_UPLOADS):
         self._lock = threading.RLock()              # the simulation: held for a step or a command
         self._queue_lock = threading.Lock()         # the queue and the runner flag; taken after _lock
         self._queue: deque[Command] = deque()
@@ -131,7 +132,7 @@ class SimulationService:
         self._runner_error: str | None = None       # the last crash, while it is recent or the runner is down
         self._stepper: threading.Thread | None = None  # a caller doing a multi-step request step by step
         self.max_aircraft = int(max_aircraft)
-        self.catalog = ScenarioCatalog(store_dir)
+        self.catalog = ScenarioCatalog(store_dir, max_uploads=max_uploads)
         self._log = EventLog()
         self._speed = check_speed(speed)
         self._running = not paused

@@ -5,7 +5,7 @@ kind of object), the operator panel, and a daemon push thread.  It only *reads* 
 (``service.snapshot()``) and *sends commands* through the service (the same path as the REST API,
 ``source="viewer"``); it never touches the simulated world.
 
-    viewer = ViserViewer(service, host="127.0.0.1", port=8080)
+    viewer = ViserViewer(service, host="127.0.0.1", port=8080, token=None)
     viewer.start()            # viser server + push thread; viewer.port is the real port
     viewer.stats()            # {"push_rate_hz", "last_push_ms", "mean_push_ms", "mode", ...}
     viewer.stop()
@@ -18,6 +18,13 @@ selected aircraft an image on the ground plane.  Colours for meshes and lines ar
 RGB (viser's convention), so the palette of viewer_scene is what appears on screen.  Above
 ``MESH_LIMIT`` aircraft the viewer degrades: aircraft become a point cloud, trails are dropped and
 the push rate is lowered.  A push is skipped when ``service.version`` did not change.
+
+Operator access: without a token every client may use the controls that change the world (scenario
+load, clock, speed, class, emergency), shared by all clients as before.  With a token those controls
+are built per client (viser's client-scoped GUI, nested in the shared folders), hidden until that
+client types the token into its own "Operator token" field, and every such command checks the
+client's authorisation again on the server (a hidden control is only a hint).  Read-only clients
+still see the scene, the metrics and the selected aircraft's detail.
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .security import token_matches
 from .viewer_scene import (BOUNDARY_COLOR, LOS_COLOR, OBSTACLE_COLOR, OBSTACLE_MODES, SELECT_COLOR, SENSING_COLOR,
                            THREAT_COLOR, aircraft_mesh, circle_segments, class_colors, cylinder_mesh,
                            display_size, heading_quaternions, legend_html, mesh_colors, phi_rgb, star_segments,
@@ -40,6 +48,9 @@ log = logging.getLogger(__name__)
 
 SPEED_CHOICES = ("0.1", "0.25", "0.5", "1", "2", "5", "10", "50", "max")
 NO_SELECTION = "(none)"
+OPERATOR_CONTROLS = ("scenario", "load", "clock", "speed", "priority", "apply", "emergency")
+READ_ONLY_TEXT = "**Read-only view.** Enter the operator token to load scenarios, drive the clock or change classes."
+OPERATOR_TEXT = "**Operator:** the controls are enabled for this browser tab."
 DROPDOWN_LIMIT = 500          # callsign dropdown only for worlds up to this size (else: type it)
 
 
@@ -93,8 +104,9 @@ class ViserViewer:
 
     def __init__(self, service: Any, host: str = "127.0.0.1", port: int = 8080, *, rate_hz: float = 20.0,
                  degraded_rate_hz: float = 5.0, panel_hz: float = 2.0, field_hz: float = 1.0,
-                 field_size: int = 96, label: str = "NF-ATC viewer"):
+                 field_size: int = 96, label: str = "NF-ATC viewer", token: str | None = None):
         self.service = service
+        self.token = token                      # None: every client may operate
         self.host = host
         self.requested_port = port
         self.rate_hz = float(rate_hz)
@@ -152,6 +164,10 @@ class ViserViewer:
         self._last_panel = 0.0
         self._last_field = 0.0
         self._gui: dict[str, Any] = {}
+        self._folders: dict[str, Any] = {}
+        self._client_controls: dict[int, dict[str, Any]] = {}      # client id -> its own controls (token mode)
+        self._operators: set[int] = set()                           # client ids that entered the token
+        self._client_gui_lock = threading.Lock()                    # one client's controls built at a time
         self._dropdown_callsigns: tuple[str, ...] = ()
         self._panel_cache: dict[str, str] = {}
         self._snap = None
@@ -631,8 +647,8 @@ class ViserViewer:
         if callsign is not None:
             try:
                 detail = self.service.aircraft_detail(callsign)
-                if self._gui.get("priority") is not None:
-                    self._gui["priority"].value = int(detail.get("priority", 1))
+                for number in self._control_handles("priority"):
+                    number.value = int(detail.get("priority", 1))
             except (KeyError, ValueError):
                 pass
         self._last_panel = 0.0
@@ -734,27 +750,23 @@ class ViserViewer:
         except TypeError:
             gui.configure_theme(dark_mode=True)
         g = self._gui
-        with gui.add_folder("Simulation"):
+        shared_controls = self.token is None
+        with self._lock:                        # a restarted viewer: the old clients are gone
+            self._client_controls.clear()
+            self._operators.clear()
+        with gui.add_folder("Simulation") as folder:
+            self._folders["simulation"] = folder
             g["status"] = gui.add_markdown("…")
             g["metrics"] = gui.add_markdown("")
-            try:
-                scenarios = list(self.service.list_scenarios()) or [str(self.service.scenario_name)]
-            except Exception:
-                scenarios = [str(getattr(self.service, "scenario_name", "scenario"))]
-            current = str(getattr(self.service, "scenario_name", scenarios[0]))
-            if current not in scenarios:
-                scenarios.append(current)
-            g["scenario"] = gui.add_dropdown("Scenario", scenarios, initial_value=current)
-            g["load"] = gui.add_button("Load scenario", icon=None)
-            g["clock"] = gui.add_button_group("Clock", ("Play", "Pause", "Step", "Reset"))
-            g["speed"] = gui.add_dropdown("Speed", SPEED_CHOICES, initial_value="1")
-        with gui.add_folder("Selected aircraft"):
+            if shared_controls:
+                self._add_simulation_controls(gui, g)
+        with gui.add_folder("Selected aircraft") as folder:
+            self._folders["selected"] = folder
             g["callsign"] = gui.add_dropdown("Callsign", (NO_SELECTION,), initial_value=NO_SELECTION)
             g["callsign_text"] = gui.add_text("Find", "", hint="type a callsign and press enter")
             g["selected"] = gui.add_markdown("Click an aircraft or pick its callsign.")
-            g["priority"] = gui.add_number("Class", 1, min=0, max=1000, step=1)
-            g["apply"] = gui.add_button("Set class")
-            g["emergency"] = gui.add_button("Declare emergency", color="red")
+            if shared_controls:
+                self._add_aircraft_controls(gui, g)
             g["field_on"] = gui.add_checkbox("Phi heat map", False, hint="the selected aircraft's field (paper Fig. 4)")
             g["field"] = gui.add_markdown("")
         g["message"] = gui.add_markdown("")
@@ -763,17 +775,139 @@ class ViserViewer:
         with gui.add_folder("Viewer", expand_by_default=False):
             g["perf"] = gui.add_markdown("")
 
-        g["load"].on_click(lambda e: self._guarded(e, "load", lambda: self._load(g["scenario"].value)))
-        g["clock"].on_click(lambda e: self._guarded(e, e.target.value.lower(), lambda: self._clock(e.target.value)))
-        g["speed"].on_update(lambda e: e.client is not None and self._guarded(
-            e, "speed", lambda: self.service.set_speed(None if e.target.value == "max" else float(e.target.value))))
         g["callsign"].on_update(lambda e: e.client is not None and self._guarded(
             e, "select", lambda: self.select(e.target.value)))
         g["callsign_text"].on_update(lambda e: e.client is not None and self._guarded(
             e, "select", lambda: self._find(e.target.value)))
-        g["apply"].on_click(lambda e: self._guarded(e, "set class", lambda: self.set_priority(int(g["priority"].value))))
-        g["emergency"].on_click(lambda e: self._guarded(e, "emergency", self.declare_emergency))
         g["field_on"].on_update(lambda e: self._toggle_field(bool(e.target.value)))
+        if shared_controls:
+            self._wire_controls(g, may_operate=lambda: True)
+        else:
+            self.server.on_client_connect(self._add_operator_controls)
+            self.server.on_client_disconnect(self._drop_operator_controls)
+
+    # ------------------------------------------------------------------ controls that change the world
+    def _scenario_choices(self) -> tuple[list[str], str]:
+        try:
+            scenarios = list(self.service.list_scenarios()) or [str(self.service.scenario_name)]
+        except Exception:
+            scenarios = [str(getattr(self.service, "scenario_name", "scenario"))]
+        current = str(self._snap.scenario) if self._snap is not None else \
+            str(getattr(self.service, "scenario_name", scenarios[0]))
+        if current not in scenarios:
+            scenarios.append(current)
+        return scenarios, current
+
+    def _add_simulation_controls(self, gui: Any, into: dict[str, Any], visible: bool = True) -> None:
+        scenarios, current = self._scenario_choices()
+        speed = _sim_speed(self._snap) if self._snap is not None else 1.0
+        choice = "max" if speed is None else next((c for c in SPEED_CHOICES if c != "max"
+                                                   and abs(float(c) - speed) < 1e-9), "1")
+        into["scenario"] = gui.add_dropdown("Scenario", scenarios, initial_value=current, visible=visible)
+        into["load"] = gui.add_button("Load scenario", icon=None, visible=visible)
+        into["clock"] = gui.add_button_group("Clock", ("Play", "Pause", "Step", "Reset"), visible=visible)
+        into["speed"] = gui.add_dropdown("Speed", SPEED_CHOICES, initial_value=choice, visible=visible)
+
+    def _add_aircraft_controls(self, gui: Any, into: dict[str, Any], visible: bool = True,
+                               orders: tuple[float | None, ...] = (None, None, None)) -> None:
+        priority = 1
+        if self.selected is not None:
+            try:
+                priority = int(self.service.aircraft_detail(self.selected).get("priority", 1))
+            except (KeyError, ValueError):
+                pass
+        into["priority"] = gui.add_number("Class", priority, min=0, max=1000, step=1, visible=visible, order=orders[0])
+        into["apply"] = gui.add_button("Set class", visible=visible, order=orders[1])
+        into["emergency"] = gui.add_button("Declare emergency", color="red", visible=visible, order=orders[2])
+
+    def _wire_controls(self, controls: dict[str, Any], may_operate: Callable[[], bool], client: Any = None) -> None:
+        """The callbacks of one set of world-changing controls; each checks ``may_operate`` first."""
+        def command(what: str, action: Callable[[], Any]) -> Callable[[Any], Any]:
+            return lambda e: self._operate(e, what, may_operate, action, client)
+
+        controls["load"].on_click(command("load", lambda: self._load(controls["scenario"].value)))
+        controls["clock"].on_click(lambda e: self._operate(e, e.target.value.lower(), may_operate,
+                                                           lambda: self._clock(e.target.value), client))
+        controls["speed"].on_update(lambda e: e.client is not None and self._operate(
+            e, "speed", may_operate,
+            lambda: self.service.set_speed(None if e.target.value == "max" else float(e.target.value)), client))
+        controls["apply"].on_click(command("set class", lambda: self.set_priority(int(controls["priority"].value))))
+        controls["emergency"].on_click(command("emergency", self.declare_emergency))
+
+    def _operate(self, event: Any, what: str, may_operate: Callable[[], bool], action: Callable[[], Any],
+                 client: Any = None) -> Any:
+        """A world-changing GUI command: refused (a notification to that client only) unless the client
+        may operate; otherwise run through :meth:`_guarded`."""
+        if not may_operate():
+            target = client if client is not None else getattr(event, "client", None)
+            if target is not None:
+                try:
+                    target.add_notification(f"{what} refused", "read-only view: enter the operator token first",
+                                            auto_close_seconds=6.0, color="red")
+                except Exception:
+                    pass
+            return None
+        return self._guarded(event, what, action)
+
+    def _add_operator_controls(self, client: Any) -> None:
+        """Token mode, for each new client: its own world-changing controls, hidden, and its own
+        "Operator token" field (client-scoped, so what one client types is never sent to another)."""
+        client_id = int(client.client_id)
+        controls: dict[str, Any] = {}
+        gui = client.gui
+        with self._client_gui_lock:
+            with self._folders["simulation"]:
+                controls["token"] = gui.add_text("Operator token", "", hint="the token printed by nfatc serve; "
+                                                 "without it this view is read-only")
+                controls["access"] = gui.add_markdown(READ_ONLY_TEXT)
+                self._add_simulation_controls(gui, controls, visible=False)
+            with self._folders["selected"]:
+                low = float(self._gui["selected"].order)
+                step = (float(self._gui["field_on"].order) - low) / 4.0
+                self._add_aircraft_controls(gui, controls, visible=False,
+                                            orders=(low + step, low + 2 * step, low + 3 * step))
+        with self._lock:
+            self._client_controls[client_id] = controls
+        self._wire_controls(controls, may_operate=lambda: self.may_operate(client_id), client=client)
+        controls["token"].on_update(lambda e: self.enter_token(client_id, str(e.target.value)))
+
+    def _drop_operator_controls(self, client: Any) -> None:
+        client_id = int(client.client_id)
+        with self._lock:
+            self._client_controls.pop(client_id, None)
+            self._operators.discard(client_id)
+
+    def may_operate(self, client_id: int | None) -> bool:
+        """Whether this client may change the world from the viewer (always, without a token)."""
+        if self.token is None:
+            return True
+        with self._lock:
+            return client_id in self._operators
+
+    def enter_token(self, client_id: int, text: str) -> bool:
+        """A client typed into its "Operator token" field: the right token shows its controls."""
+        with self._lock:
+            controls = self._client_controls.get(client_id)
+        if controls is None or not text or self.token is None:
+            return False
+        if not token_matches(text.strip(), self.token):
+            controls["access"].content = READ_ONLY_TEXT + " (that is not the operator token)"
+            return False
+        with self._lock:
+            self._operators.add(client_id)
+        for name in OPERATOR_CONTROLS:
+            controls[name].visible = True
+        controls["token"].visible = False
+        controls["token"].value = ""           # its callback comes back here with "": no-op
+        controls["access"].content = OPERATOR_TEXT
+        return True
+
+    def _control_handles(self, name: str) -> list[Any]:
+        """The shared control ``name`` (no token) or every client's own one (token mode)."""
+        with self._lock:
+            handles = [controls[name] for controls in self._client_controls.values() if name in controls]
+        shared = self._gui.get(name)
+        return ([shared] if shared is not None else []) + handles
 
     def _toggle_field(self, on: bool) -> None:
         with self._lock:
@@ -840,12 +974,14 @@ class ViserViewer:
         # the speed dropdown follows the service (without calling set_speed back)
         choice = "max" if speed_text == "max" else next((c for c in SPEED_CHOICES if c != "max" and
                                                           abs(float(c) - float(speed)) < 1e-9), None)
-        if choice is not None and self._gui["speed"].value != choice:
-            self._gui["speed"].value = choice
+        for dropdown in self._control_handles("speed"):
+            if choice is not None and dropdown.value != choice:
+                dropdown.value = choice
         scenario = str(snap.scenario)
-        if scenario in self._gui["scenario"].options and self._gui["scenario"].value != scenario \
-                and self._panel_cache.get("_scenario") != scenario:
-            self._gui["scenario"].value = scenario
+        for dropdown in self._control_handles("scenario"):
+            if scenario in dropdown.options and dropdown.value != scenario \
+                    and self._panel_cache.get("_scenario") != scenario:
+                dropdown.value = scenario
         self._panel_cache["_scenario"] = scenario
         # callsign dropdown (small worlds only)
         callsigns = tuple(sorted(str(c) for c in snap.callsign)) if n <= DROPDOWN_LIMIT else ()

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from server.cli import main
@@ -106,6 +107,37 @@ def test_real_server_paused_stops_on_ctrl_c() -> None:
         raise
     code, output = stop_server(process, signal.SIGINT)
     assert code == 0, output
+
+
+def test_real_server_with_a_token_guards_commands_and_the_stream() -> None:
+    token = "real-server-operator-token-42"
+    process, base = start_server("--paused", "--token", token)
+    try:
+        with httpx.Client(base_url=base, timeout=10.0) as http:
+            assert http.get("/api/simulation").json()["step"] == 0                # reads are open
+            refused = http.post("/api/simulation/step", json={"count": 2})
+            assert refused.status_code == 401 and refused.json()["detail"][0]["field"] == "authorization"
+            assert http.post("/api/simulation/reset", data={"x": "1"}).status_code == 401     # a form post
+            done = http.post("/api/simulation/step", json={"count": 2}, headers={"X-NFATC-Token": token})
+            assert done.status_code == 200 and done.json()["step"] == 2
+            evil = http.post("/api/simulation/step", headers={"X-NFATC-Token": token, "Origin": "http://evil.example"})
+            assert evil.status_code == 403
+            assert http.get("/api/health", headers={"Host": "evil.example"}).status_code == 400
+            page = http.get("/").text           # bound to loopback: the console page carries the token
+            assert f'<meta name="nfatc-token" content="{token}">' in page
+        stream_url = base.replace("http", "ws") + "/api/stream"
+        with pytest.raises(InvalidStatus) as denied:
+            with connect(stream_url, open_timeout=10):
+                pass
+        assert denied.value.response.status_code == 403
+        with connect(f"{stream_url}?token={token}", open_timeout=10) as stream:
+            assert json.loads(stream.recv(timeout=10))["step"] == 2
+    except BaseException:
+        process.kill()
+        raise
+    code, output = stop_server(process, signal.SIGTERM)
+    assert code == 0, output
+    assert token not in output and "/api/stream?token=***" in output    # a given token is never printed
 
 
 @pytest.mark.parametrize("argv, words", [

@@ -1,8 +1,11 @@
 """The operator console and the 3D viewer in a real browser (Debian's chromium through Playwright).
 
 One real uvicorn (in a thread) serves the real app (create_app + SimulationService) with the viser
-viewer on its own free loopback port; the scenario is stream_crossing, paused, so what is on screen
-is deterministic.  Screenshots are saved under a temporary directory whose path is printed; with
+viewer on its own free loopback port, under the access policy `nfatc serve` builds on loopback (no
+token: JSON commands from the page's own origin only); the scenario is stream_crossing, paused, so
+what is on screen is deterministic.  A second service is served with a required operator token
+twice -- as on loopback (the console page carries the token) and as beyond loopback (the console
+asks for it) -- with a viewer that hides its controls until a tab enters the token.  Screenshots are saved under a temporary directory whose path is printed; with
 NFATC_UPDATE_SCREENSHOT=1 the console+viewer picture is also copied to docs/screenshot.png.
 
 Skipped when chromium or the playwright package is missing, unless NFATC_REQUIRE_BROWSER=1 (CI),
@@ -65,26 +68,18 @@ def artefacts():
     return path
 
 
-@pytest.fixture(scope="module")
-def live():
-    """service + viewer + real uvicorn on free loopback ports."""
+OPERATOR_TOKEN = "browser-operator-token-2718281828"
+JSON = {"content-type": "application/json"}
+
+
+def serve_in_thread(app, port: int, headers: dict[str, str] | None = None):
+    """A real uvicorn serving ``app`` on 127.0.0.1:port in a daemon thread, up; (server, thread, http)."""
     import uvicorn
 
-    from nav_core.scenario import load_scenario
-    from server.api import create_app
-    from server.service import SimulationService
-    from server.viewer import ViserViewer
-
-    service = SimulationService(load_scenario("stream_crossing"), speed=1.0, paused=True)
-    service.start_runner()
-    viewer = ViserViewer(service, host="127.0.0.1", port=0).start()
-    app = create_app(service, viewer_port=viewer.port)
-    port = free_port()
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="off"))
-    thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
+    thread = threading.Thread(target=server.run, name=f"uvicorn-test-{port}", daemon=True)
     thread.start()
-    base = f"http://127.0.0.1:{port}"
-    http = httpx.Client(base_url=base, timeout=10.0)
+    http = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0, headers={**JSON, **(headers or {})})
 
     def up():
         try:
@@ -93,11 +88,66 @@ def live():
             return False
 
     wait_for(up, 30.0, what="uvicorn")
-    yield {"service": service, "viewer": viewer, "base": base, "http": http,
-           "viewer_url": f"http://127.0.0.1:{viewer.port}/"}
+    return server, thread, http
+
+
+def stop_serving(server, thread, http) -> None:
     http.close()
     server.should_exit = True
     thread.join(5.0)
+
+
+@pytest.fixture(scope="module")
+def live():
+    """service + viewer + real uvicorn on free loopback ports, with the loopback policy of nfatc serve."""
+    from nav_core.scenario import load_scenario
+    from server.api import create_app
+    from server.security import build_policy
+    from server.service import SimulationService
+    from server.viewer import ViserViewer
+
+    service = SimulationService(load_scenario("stream_crossing"), speed=1.0, paused=True)
+    service.start_runner()
+    viewer = ViserViewer(service, host="127.0.0.1", port=0).start()
+    port = free_port()
+    policy = build_policy(host="127.0.0.1", port=port, viewer_port=viewer.port)
+    app = create_app(service, viewer_port=viewer.port, policy=policy)
+    serving = serve_in_thread(app, port)
+    yield {"service": service, "viewer": viewer, "base": f"http://127.0.0.1:{port}", "http": serving[2],
+           "viewer_url": f"http://127.0.0.1:{viewer.port}/"}
+    stop_serving(*serving)
+    viewer.stop()
+    service.stop_runner()
+
+
+@pytest.fixture(scope="module")
+def guarded():
+    """One service behind a required operator token: a console that carries it (loopback), one that
+    asks for it (as beyond loopback), and a viewer that needs it."""
+    from nav_core.scenario import load_scenario
+    from server.api import create_app
+    from server.security import build_policy
+    from server.service import SimulationService
+    from server.viewer import ViserViewer
+
+    service = SimulationService(load_scenario("stream_crossing"), speed=1.0, paused=True)
+    service.start_runner()
+    viewer = ViserViewer(service, host="127.0.0.1", port=0, token=OPERATOR_TOKEN).start()
+    servings, bases = [], {}
+    for name in ("revealing", "asking"):
+        port = free_port()
+        policy = build_policy(host="127.0.0.1", port=port, viewer_port=viewer.port, token=OPERATOR_TOKEN,
+                              require_token=True)
+        assert policy.console_reveals_token
+        if name == "asking":
+            policy = policy.model_copy(update={"console_reveals_token": False})
+        servings.append(serve_in_thread(create_app(service, viewer_port=viewer.port, policy=policy), port,
+                                        headers={"X-NFATC-Token": OPERATOR_TOKEN}))
+        bases[name] = f"http://127.0.0.1:{port}"
+    yield {"service": service, "viewer": viewer, "http": servings[0][2], **bases,
+           "viewer_url": f"http://127.0.0.1:{viewer.port}/"}
+    for serving in servings:
+        stop_serving(*serving)
     viewer.stop()
     service.stop_runner()
 
@@ -132,7 +182,7 @@ def page(browser):
 
 def reset_world(live) -> None:
     """stream_crossing, paused at t = 0, every aircraft in its scenario class."""
-    http = live["http"]
+    http = live["http"]          # JSON content type (and the token, if any) on every command
     assert http.post("/api/simulation/pause").status_code == 200
     assert http.post("/api/simulation/load", json={"scenario": "stream_crossing", "paused": True}).status_code == 200
     live["viewer"].select(None)
@@ -221,7 +271,8 @@ def test_console_shows_api_errors(live, page, artefacts):
     # an aircraft deleted through REST behind the operator's back, then patched from its row
     page.evaluate("""async () => {
         const button = document.querySelector('tr[data-callsign="A1"] button.emergency');
-        const response = await fetch('/api/aircraft/A1', {method: 'DELETE'});
+        const response = await fetch('/api/aircraft/A1', {method: 'DELETE',
+                                                          headers: {'content-type': 'application/json'}});
         if (!response.ok) throw new Error('delete failed ' + response.status);
         button.click();
     }""")
@@ -338,3 +389,87 @@ def test_console_embeds_the_viewer(live, page, artefacts):
         Image.open(path).convert("RGB").quantize(colors=192).save(target, optimize=True)
         print(f"\nupdated {target.relative_to(REPO)} ({target.stat().st_size // 1024} kB)")
     viewer._toggle_field(False)
+
+
+# ---------------------------------------------------------------------------- operator token
+def class_of(guarded, callsign: str) -> int:
+    return int(guarded["http"].get(f"/api/aircraft/{callsign}").json()["priority"])
+
+
+def test_console_on_loopback_carries_the_token(guarded, page):
+    reset_world(guarded)
+    page.goto(guarded["revealing"] + "/")
+    page.wait_for_selector('tr[data-callsign="A5"] select.priority', timeout=15000)
+    assert page.locator("#access-state").inner_text() == "operator"
+    assert page.locator("#token-form").is_hidden()
+    page.select_option('tr[data-callsign="A5"] select.priority', "3")
+    wait_for(lambda: class_of(guarded, "A5") == 3, 10.0, what="A5 in class 3 through the console")
+    page.click('tr[data-callsign="A4"] button.emergency')
+    wait_for(lambda: guarded["http"].get("/api/aircraft/A4").json()["mode"] == "emergency", 10.0,
+             what="A4 emergency through the console")
+    page.click("#btn-step")
+    wait_for(lambda: guarded["http"].get("/api/simulation").json()["step"] == 1, 10.0, what="one step")
+    assert page.locator("#error-banner").is_hidden()
+
+
+def test_console_beyond_loopback_asks_for_the_token(guarded, page, artefacts):
+    reset_world(guarded)
+    page.goto(guarded["asking"] + "/")
+    page.wait_for_selector('tr[data-callsign="A5"] select.priority', timeout=15000)
+    assert OPERATOR_TOKEN not in page.content()
+    assert page.locator("#access-state").inner_text() == "read-only"
+    assert page.locator("#token-form").is_visible()
+    # without the token a class change is refused with a clear message, and nothing changes
+    page.select_option('tr[data-callsign="A5"] select.priority', "4")
+    banner = page.locator("#error-banner")
+    banner.wait_for(state="visible", timeout=10000)
+    text = banner.inner_text()
+    assert "401" in text and "operator token" in text, text
+    page.screenshot(path=str(artefacts / "console-401.png"))
+    assert class_of(guarded, "A5") == 2
+    # a wrong token is refused too, and forgotten
+    page.fill("#token-input", "not-the-operator-token")
+    page.click("#token-save")
+    page.select_option('tr[data-callsign="A5"] select.priority', "4")
+    page.wait_for_function("document.querySelector('#error-text').textContent.includes('wrong')", timeout=10000)
+    assert class_of(guarded, "A5") == 2 and page.locator("#token-form").is_visible()
+    # the right token: the change goes through, and the tab keeps it across a reload
+    page.fill("#token-input", OPERATOR_TOKEN)
+    page.click("#token-save")
+    assert page.locator("#access-state").inner_text() == "operator" and banner.is_hidden()
+    page.select_option('tr[data-callsign="A5"] select.priority', "4")
+    wait_for(lambda: class_of(guarded, "A5") == 4, 10.0, what="A5 in class 4 after the token was entered")
+    page.reload()
+    page.wait_for_selector('tr[data-callsign="A3"] button.emergency', timeout=15000)
+    page.click('tr[data-callsign="A3"] button.emergency')
+    wait_for(lambda: class_of(guarded, "A3") == 0, 10.0, what="A3 emergency after a reload")
+    assert banner.is_hidden()
+
+
+def test_viewer_controls_need_the_token(guarded, page):
+    reset_world(guarded)
+    viewer, http = guarded["viewer"], guarded["http"]
+    page.goto(guarded["viewer_url"])
+    page.wait_for_selector("text=Operator token", timeout=30000)
+    emergency = page.get_by_role("button", name="Declare emergency")
+    assert emergency.count() == 0                        # read-only: the controls are not there
+    assert page.get_by_role("button", name="Load scenario").count() == 0
+    assert page.get_by_text("Read-only view").count() >= 1
+    token_box = page.locator('xpath=//label[text()="Operator token"]'
+                             '/ancestor::div[contains(@class,"mantine-Flex-root")][1]//input')
+    token_box.fill(OPERATOR_TOKEN)
+    emergency.wait_for(state="visible", timeout=10000)
+    assert page.get_by_text("Operator token").count() == 0
+    viewer.select("A2")
+    emergency.click()
+    wait_for(lambda: http.get("/api/aircraft/A2").json()["mode"] == "emergency", 10.0, what="A2 emergency")
+    changes = http.get("/api/events", params={"type": "priority_change"}).json()["events"]
+    assert [(e["callsign"], e["source"]) for e in changes][-1] == ("A2", "viewer")
+    # a second tab is read-only until it, too, enters the token
+    other = page.context.new_page()
+    try:
+        other.goto(guarded["viewer_url"])
+        other.wait_for_selector("text=Operator token", timeout=30000)
+        assert other.get_by_role("button", name="Declare emergency").count() == 0
+    finally:
+        other.close()

@@ -314,3 +314,38 @@ def test_the_world_size_limit_holds() -> None:
     assert response.status_code == 422 and fields_of(response) == ["aircraft"]
     with pytest.raises(ValueError):
         SimulationService(load_scenario("stream_crossing"), max_aircraft=2)
+
+
+def test_request_bodies_beyond_the_limit_get_413_before_parsing(service: SimulationService) -> None:
+    client = TestClient(create_app(service, max_body=10_000))
+    big = {"inline": {"name": "x", "description": "d" * 20_000}}
+    response = client.post("/api/simulation/load", json=big)
+    assert response.status_code == 413 and fields_of(response) == ["body"]
+
+    def chunks():                                          # no Content-Length: counted as it arrives
+        yield b'{"inline": {"description": "'
+        for _ in range(20):
+            yield b"d" * 1000
+        yield b'"}}'
+
+    response = client.post("/api/simulation/load", content=chunks(), headers=JSON)
+    assert response.status_code == 413 and fields_of(response) == ["body"]
+    assert client.patch("/api/simulation", json={"dt": 0.02}).status_code == 200      # small ones pass
+
+
+def test_uploads_are_limited_in_size_and_number(client: TestClient, service: SimulationService) -> None:
+    scenario = client.get("/api/scenarios/stream_crossing").json()
+    service.catalog.max_uploads, service.catalog.max_upload_bytes = 2, 20_000
+    for index in range(2):
+        assert client.post("/api/scenarios", json={**scenario, "name": f"up{index}"}).status_code == 201
+    response = client.post("/api/scenarios", json={**scenario, "name": "up3"})
+    assert response.status_code == 409 and "limit" in response.json()["detail"][0]["message"]
+    service.catalog.max_uploads = 10
+    response = client.post("/api/scenarios", json={**scenario, "name": "big", "description": "d" * 3000,
+                                                   "aircraft": scenario["aircraft"] * 1})
+    assert response.status_code == 201
+    many = [{**scenario["aircraft"][0], "callsign": f"C{i}", "x": -15 + (i % 30), "y": -12 + 3 * (i // 30)}
+            for i in range(200)]
+    response = client.post("/api/scenarios", json={**scenario, "name": "huge", "aircraft": many})
+    assert response.status_code == 422 and fields_of(response) == ["body"]
+    assert "huge" not in [entry["name"] for entry in client.get("/api/scenarios").json()]

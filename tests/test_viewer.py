@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from nav_core.state import Mode, resolve_class
-from server.viewer import ViserViewer
+from server.viewer import OPERATOR_CONTROLS, ViserViewer
 from server.viewer_scene import (CLASS_COLORS, HIGH_CLASS_COLOR, LOS_COLOR, aircraft_mesh, circle_segments,
                                  class_colors, cylinder_mesh, heading_quaternions, mesh_colors, phi_rgb,
                                  trail_segments)
@@ -453,6 +453,77 @@ def test_push_rate_with_real_service_running_at_max_speed():
     finally:
         viewer.stop()
         service.stop_runner()
+
+
+# ---------------------------------------------------------------------------- operator token
+OPERATOR_TOKEN = "viewer-operator-token-0001"
+
+
+class FakeClient:
+    """A viser client as the viewer sees it: an id, a GUI to build into, notifications.  Its GUI is
+    the server's here (no browser); the real per-client GUI is checked in tests/test_browser.py."""
+
+    def __init__(self, client_id: int, gui):
+        self.client_id = client_id
+        self.gui = gui
+        self.notifications: list[tuple] = []
+
+    def add_notification(self, title, body, **kw):
+        self.notifications.append((title, body))
+
+
+def click(button) -> None:
+    button.value = True           # what a press does server-side: the click callbacks run
+    time.sleep(0.05)
+
+
+def test_without_a_token_the_controls_are_shared(viewer_factory):
+    viewer = viewer_factory(FakeService(n=2))
+    assert all(name in viewer._gui for name in OPERATOR_CONTROLS)
+    assert viewer.may_operate(None) and viewer.may_operate(3)
+
+
+def test_with_a_token_clients_are_read_only_until_they_enter_it(viewer_factory):
+    service = FakeService(n=3)
+    viewer = viewer_factory(service, token=OPERATOR_TOKEN)
+    # nothing shared by all clients can change the world
+    assert not any(name in viewer._gui for name in OPERATOR_CONTROLS)
+    reader, operator = FakeClient(1, viewer.server.gui), FakeClient(2, viewer.server.gui)
+    viewer._add_operator_controls(reader)
+    viewer._add_operator_controls(operator)
+    mine, theirs = viewer._client_controls[2], viewer._client_controls[1]
+    assert all(not controls[name].visible for controls in (mine, theirs) for name in OPERATOR_CONTROLS)
+    assert mine["token"].visible and "Read-only" in mine["access"].content
+    # a read-only client's commands are refused (a hidden control is only a hint) and nothing changes
+    viewer.select("A2")
+    for name in ("emergency", "apply", "load"):
+        click(mine[name])
+    mine["clock"].value = "Play"
+    assert service.calls == [] and not service.running
+    assert [title for title, _ in operator.notifications] == ["emergency refused", "set class refused",
+                                                              "load refused", "play refused"]
+    # the wrong token changes nothing; the right one shows this client's controls only
+    assert viewer.enter_token(2, "not-the-operator-token") is False and not viewer.may_operate(2)
+    assert "not the operator token" in mine["access"].content
+    mine["token"].value = OPERATOR_TOKEN
+    assert viewer.may_operate(2) and not viewer.may_operate(1)
+    assert all(mine[name].visible for name in OPERATOR_CONTROLS) and not mine["token"].visible
+    assert mine["token"].value == "" and "Operator" in mine["access"].content
+    assert not any(theirs[name].visible for name in OPERATOR_CONTROLS)
+    click(mine["emergency"])
+    assert service.calls[-1] == ("patch_aircraft", "A2", 0, "emergency", "viewer")
+    click(theirs["emergency"])                         # the other client is still read-only
+    assert len(service.calls) == 1 and reader.notifications[-1][0] == "emergency refused"
+    # the operator's controls follow the service like the shared ones do
+    service.set_speed(5.0)
+    viewer.push(force=True)
+    viewer.refresh_panel()
+    assert mine["speed"].value == theirs["speed"].value == "5"
+    viewer.select("A1")
+    assert mine["priority"].value == 1
+    # a disconnected client's authorisation goes with it
+    viewer._drop_operator_controls(operator)
+    assert not viewer.may_operate(2) and 2 not in viewer._client_controls
 
 
 def test_click_without_instance_selects_the_nearest_aircraft(viewer_factory):

@@ -4,6 +4,12 @@
  * sends operator commands (PATCH /api/aircraft/{cs}, simulation controls).  Every API error is
  * shown in #error-banner with the server's message (and the offending field of a 422), never
  * swallowed.  The 3D viewer (viser, its own port from GET /api/viewer) is embedded as an iframe.
+ *
+ * Access: every command is JSON (content-type: application/json, which a cross-site form cannot
+ * send) and carries the operator token in X-NFATC-Token when the console has one.  The token comes
+ * from the page (<meta name="nfatc-token">, rendered by a server bound to loopback only) or from the
+ * operator, who types it into the "Operator token" box; it is kept in sessionStorage (this tab only).
+ * Reads never need it.  A 401 says so in the banner and opens the token box.
  */
 "use strict";
 
@@ -13,6 +19,7 @@ const EVENTS_MS = 1000;
 const MAX_ROWS = 500;        // rows drawn at once (filter to narrow bigger worlds)
 const MAX_EVENTS = 300;
 const CLASS_CHOICES = [0, 1, 2, 3, 4, 5];
+const TOKEN_KEY = "nfatc-token";              // sessionStorage key of the token the operator typed
 
 const $ = (id) => document.getElementById(id);
 
@@ -31,6 +38,59 @@ const state = {
   serverSpeed: null,
   serverScenario: null,
 };
+
+// ------------------------------------------------------------------ operator access
+function metaContent(name) {
+  const meta = document.querySelector(`meta[name="${name}"]`);
+  return meta ? meta.getAttribute("content") : null;
+}
+
+function storedToken() {
+  try { return sessionStorage.getItem(TOKEN_KEY) || ""; } catch (_) { return ""; }
+}
+
+function storeToken(token) {
+  try {
+    if (token) sessionStorage.setItem(TOKEN_KEY, token);
+    else sessionStorage.removeItem(TOKEN_KEY);
+  } catch (_) { /* storage unavailable: the token lives until the page is left */ }
+}
+
+const access = {
+  required: metaContent("nfatc-access") === "token",
+  pageToken: metaContent("nfatc-token") || "",
+  typedToken: storedToken(),
+  get token() { return this.typedToken || this.pageToken; },
+};
+
+function renderAccess() {
+  const badge = $("access-state");
+  const operator = !access.required || Boolean(access.token);
+  badge.textContent = !access.required && !access.token ? "open" : operator ? "operator" : "read-only";
+  badge.className = `access-state ${operator ? "operator" : "read-only"}`;
+  $("token-form").hidden = operator;
+}
+
+function askForToken() {
+  $("token-form").hidden = false;
+  $("token-input").focus();
+}
+
+function useToken(token) {
+  access.typedToken = token.trim();
+  storeToken(access.typedToken);
+  $("token-input").value = "";
+  renderAccess();
+  if (access.typedToken) hideError();
+}
+
+/** A 401: the token is missing or wrong; forget a typed one and ask for it. */
+function tokenRefused() {
+  if (access.typedToken) useToken("");
+  access.required = true;
+  renderAccess();
+  askForToken();
+}
 
 // ------------------------------------------------------------------ API + errors
 class ApiError extends Error {
@@ -73,10 +133,10 @@ function describeError(body, status) {
 
 async function api(method, path, body) {
   const init = { method, headers: {} };
-  if (body !== undefined) {
-    init.headers["Content-Type"] = "application/json";
-    init.body = JSON.stringify(body);
-  }
+  const command = method !== "GET" && method !== "HEAD";
+  if (command || body !== undefined) init.headers["Content-Type"] = "application/json";
+  if (command && access.token) init.headers["X-NFATC-Token"] = access.token;
+  if (body !== undefined) init.body = JSON.stringify(body);
   let response;
   try {
     response = await fetch(path, init);
@@ -86,6 +146,11 @@ async function api(method, path, body) {
   const text = await response.text();
   let data = text;
   try { data = text ? JSON.parse(text) : null; } catch (_) { /* plain text */ }
+  if (response.status === 401) {
+    tokenRefused();
+    throw new ApiError(401, `${method} ${path} → 401: ${describeError(data, 401)}. Enter the operator token `
+      + "(top right) to change the simulation; reading works without it.", data);
+  }
   if (!response.ok) {
     throw new ApiError(response.status, `${method} ${path} → ${response.status}: ${describeError(data, response.status)}`, data);
   }
@@ -512,6 +577,12 @@ function loop(fn, ms) {
 
 function wire() {
   $("error-close").addEventListener("click", hideError);
+  $("token-form").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    useToken($("token-input").value);
+  });
+  $("access-state").addEventListener("click", askForToken);
+  renderAccess();
   $("btn-start").addEventListener("click", () => act(() => api("POST", "/api/simulation/start")).then(afterCommand));
   $("btn-pause").addEventListener("click", () => act(() => api("POST", "/api/simulation/pause")).then(afterCommand));
   $("btn-reset").addEventListener("click", () => act(() => api("POST", "/api/simulation/reset")).then(afterCommand));
