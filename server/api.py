@@ -27,29 +27,18 @@ from starlette.routing import Match, Mount
 
 from nav_core.scenario import Scenario, ScenarioError
 
-from .models import (AircraftPatch, AircraftPatchResult, AircraftState, ErrorBody, EventsPage, FieldGrid, Health,
+from .models import (ERRORS, AircraftPatch, AircraftPatchResult, AircraftState, ErrorBody, EventsPage, FieldGrid, Health,
                      LoadRequest, ModeName, Removed, RunState, ScenarioInfo, SimulationPatch, SimulationState,
                      SpawnRequest, StatusName, StepRequest, ViewerInfo)
 from .errors import validation_problems
 from .limits import DEFAULT_MAX_BODY, BodySizeLimit
-from .service import ConflictError, FieldError, NotFoundError, ServiceBusy, SimulationService
+from .runs_api import runs_router
+from .service import ConflictError, FieldError, NotFoundError, ServiceBusy, SimulationService, request_client
 from .security import AccessPolicy, install_security
 from .snapshot import Snapshot
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 STREAM_MAX_HZ = 10.0
-# every error a route can answer with, so that clients generated from the OpenAPI schema know them all
-ERRORS: dict[int | str, dict[str, Any]] = {
-    400: {"model": ErrorBody, "description": "the body is not a JSON document (bad bytes, too deep, too long a number)"},
-    401: {"model": ErrorBody, "description": "a mutation without the operator token (when one is required)"},
-    403: {"model": ErrorBody, "description": "a mutation from a page whose Origin is not allowed"},
-    404: {"model": ErrorBody, "description": "unknown callsign, scenario or run"},
-    409: {"model": ErrorBody, "description": "duplicate, overlap, name taken, a limit reached"},
-    413: {"model": ErrorBody, "description": "request body larger than the limit"},
-    415: {"model": ErrorBody, "description": "a mutation that is not JSON and carries no token (cross-site form)"},
-    422: {"model": ErrorBody, "description": "an invalid value (names the field)"},
-    503: {"model": ErrorBody, "description": "the simulation did not take the command in time; nothing changed"},
-}
 
 
 # ---------------------------------------------------------------------------- error bodies
@@ -298,6 +287,25 @@ def _stream_route(app: FastAPI, service: SimulationService) -> None:
             watcher.cancel()
 
 
+class ClientIdentity:
+    """ASGI middleware: the address of the client sending a request, for the service's audit trail
+    (``request_client``; the routes' worker threads see it through the copied context)."""
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+
+    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        client = scope.get("client")
+        token = request_client.set(f"{client[0]}:{client[1]}" if client else None)
+        try:
+            await self.app(scope, receive, send)
+        finally:
+            request_client.reset(token)
+
+
 def _document_scenario_bodies(app: FastAPI) -> None:
     """State the Scenario schema where a scenario is sent (POST /api/scenarios, the ``inline`` of a
     load).  Those bodies are taken as plain JSON and validated by the service on a worker thread (a
@@ -357,12 +365,14 @@ def create_app(service: SimulationService, viewer_port: int | None = None,
     app.state.service = service
     app.state.viewer_port = viewer_port
     install_error_handlers(app)
+    app.add_middleware(ClientIdentity)
     app.add_middleware(BodySizeLimit, max_bytes=max_body)
 
     api = APIRouter(prefix="/api")
     api.include_router(_simulation_router(service))
     api.include_router(_scenario_router(service))
     api.include_router(_aircraft_router(service))
+    api.include_router(runs_router(lambda: service.store))
 
     @api.get("/viewer", response_model=ViewerInfo, tags=["viewer"])
     async def viewer(request: Request) -> dict[str, Any]:

@@ -1,6 +1,9 @@
-"""The scenario catalogue: the bundled scenario files plus uploaded ones (in memory, and as YAML in a
-store directory when one is given, so they survive a restart), within limits on the number of
-uploads, the size of one and their total size.
+"""The scenario catalogue: the bundled scenario files plus uploaded ones (in memory, and in the run
+store's ``scenarios`` table when the service has a store, so they survive a restart), within limits on
+the number of uploads, the size of one and their total size.
+
+What is read back from the store is validated like an upload; a stored scenario that no longer
+validates is skipped with a warning, never loaded half-way.
 """
 
 from __future__ import annotations
@@ -9,9 +12,10 @@ import logging
 import threading
 from pathlib import Path
 
-from nav_core.scenario import Scenario, ScenarioError, bundled_scenarios, dump_scenario, load_scenario
+from nav_core.scenario import Scenario, ScenarioError, bundled_scenarios, load_scenario, parse_scenario
 
 from .errors import ConflictError, FieldError, NotFoundError
+from .run_store import RunStore
 
 logger = logging.getLogger("nfatc.service")
 
@@ -20,26 +24,30 @@ MAX_UPLOAD_BYTES = 4 * 1024 * 1024      # one uploaded scenario, as JSON
 MAX_UPLOAD_TOTAL = 64 * 1024 * 1024     # all uploaded scenarios together
 
 
-class ScenarioCatalog:
-    """Bundled scenario files plus uploaded ones (in memory, and as YAML in ``store_dir`` if given)."""
+def _size(scenario: Scenario) -> int:
+    return len(scenario.model_dump_json(exclude_none=True))
 
-    def __init__(self, store_dir: str | Path | None = None, max_uploads: int = MAX_UPLOADS,
+
+class ScenarioCatalog:
+    """Bundled scenario files plus uploaded ones (in memory, and in ``store`` if given)."""
+
+    def __init__(self, store: RunStore | None = None, max_uploads: int = MAX_UPLOADS,
                  max_upload_bytes: int = MAX_UPLOAD_BYTES, max_upload_total: int = MAX_UPLOAD_TOTAL):
         self._lock = threading.Lock()
         self._uploaded: dict[str, tuple[Scenario, str]] = {}
         self._sizes: dict[str, int] = {}
         self.max_uploads, self.max_upload_bytes, self.max_upload_total = max_uploads, max_upload_bytes, max_upload_total
         self._parsed: dict[Path, tuple[float, Scenario]] = {}
-        self.store_dir = Path(store_dir) if store_dir is not None else None
-        if self.store_dir is not None:
-            self.store_dir.mkdir(parents=True, exist_ok=True)
-            for path in sorted(self.store_dir.glob("*.yaml")):
+        self.store = store
+        if store is not None:
+            for record in store.scenarios():
                 try:
-                    scenario = load_scenario(path)
-                    self._uploaded[path.stem] = (scenario, "stored")
-                    self._sizes[path.stem] = len(scenario.model_dump_json(exclude_none=True))
+                    scenario = parse_scenario(store.get_scenario(record.name), source=f"stored scenario {record.name}")
                 except ScenarioError as error:
-                    logger.warning("skipping stored scenario %s: %s", path.name, error)
+                    logger.warning("skipping stored scenario %s: %s", record.name, error)
+                    continue
+                self._uploaded[record.name] = (scenario, "stored")
+                self._sizes[record.name] = _size(scenario)
 
     def _bundled(self, path: Path) -> Scenario:
         mtime = path.stat().st_mtime
@@ -74,7 +82,7 @@ class ScenarioCatalog:
         raise NotFoundError("scenario", f"no scenario named {name!r}")
 
     def add(self, scenario: Scenario) -> dict[str, str]:
-        size = len(scenario.model_dump_json(exclude_none=True))
+        size = _size(scenario)
         if size > self.max_upload_bytes:
             raise FieldError("body", f"the scenario is {size} bytes as JSON; an upload may have at most "
                              f"{self.max_upload_bytes}")
@@ -87,10 +95,10 @@ class ScenarioCatalog:
             if total > self.max_upload_total:
                 raise ConflictError("body", f"uploaded scenarios would take {total} bytes; the store's limit is "
                                     f"{self.max_upload_total}")
-            self._sizes[scenario.name] = size
             source = "uploaded"
-            if self.store_dir is not None:
-                dump_scenario(scenario, self.store_dir / f"{scenario.name}.yaml")
+            if self.store is not None:        # committed before it is listed (put_scenario flushes)
+                self.store.put_scenario(scenario.name, scenario.model_dump(mode="json", exclude_none=True), "uploaded")
                 source = "stored"
+            self._sizes[scenario.name] = size
             self._uploaded[scenario.name] = (scenario, source)
         return {"name": scenario.name, "description": scenario.description, "source": source}

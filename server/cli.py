@@ -22,6 +22,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--json", dest="json_out", default=None, help="write the summary as JSON here")
     run.add_argument("--csv", dest="csv_out", default=None, help="write trajectories (t, callsign, x, y, heading, speed) here")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--record", action="store_true", help="record the run in the run store (as nfatc serve does)")
+    run.add_argument("--data-dir", default=None, metavar="DIR",
+                     help="the run store's directory (default: $NFATC_DATA_DIR, else the user's data directory)")
 
     figures = sub.add_parser("figures", help="PNG figures of the paper (shapes, Phi cuts and maps, trajectories)")
     figures.add_argument("--out", default="figures", help="output directory")
@@ -33,8 +36,12 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--viewer-port", type=int, default=8080, help="viser 3D viewer port (0: none)")
     serve.add_argument("--speed", default="1.0", help="real-time factor, or 'max' for as fast as possible")
     serve.add_argument("--paused", action="store_true", help="load the scenario but do not start the clock")
-    serve.add_argument("--scenario-store", default=None, metavar="DIR",
-                       help="directory where uploaded scenarios are kept (as YAML) across restarts")
+    store = serve.add_argument_group("run store", "every run is recorded (events, operator commands, checkpoints, "
+                                                  "1 Hz trajectories) and a restart goes on with the last one")
+    store.add_argument("--data-dir", default=None, metavar="DIR",
+                       help="where the run store lives (default: $NFATC_DATA_DIR, else the user's data directory)")
+    store.add_argument("--fresh", action="store_true", help="start --scenario anew instead of resuming the last run")
+    store.add_argument("--no-record", action="store_true", help="keep nothing (no store, nothing resumed)")
     serve.add_argument("--viewer-host", default=None, help="address the 3D viewer binds to (default: --host)")
     limits = serve.add_argument_group("limits")
     limits.add_argument("--max-aircraft", type=int, default=20_000, metavar="N",

@@ -15,11 +15,18 @@ EVENT_CAPACITY = 100_000        # events kept in memory (oldest dropped first)
 class EventLog:
     """Append-only, thread-safe event list with a service-wide sequence number (never reset)."""
 
-    def __init__(self, capacity: int = EVENT_CAPACITY):
+    def __init__(self, capacity: int = EVENT_CAPACITY, last_seq: int = 0):
+        """``last_seq``: the number the log continues after (the run store's largest, after a restart)."""
         self._lock = threading.Lock()
         self._events: list[dict[str, Any]] = []
-        self._seq = 0
+        self._seq = int(last_seq)
         self._capacity = capacity
+
+    def preload(self, events: list[dict[str, Any]]) -> None:
+        """Put back events that already have their numbers (a resumed run's, from the store), oldest first."""
+        with self._lock:
+            kept = [dict(event) for event in events if event["seq"] <= self._seq][-self._capacity:]
+            self._events = kept + [event for event in self._events if event["seq"] > self._seq]
 
     @property
     def last_seq(self) -> int:

@@ -80,6 +80,20 @@ class ErrorBody(BaseModel):
     detail: list[Problem]
 
 
+# every error a route can answer with, so that clients generated from the OpenAPI schema know them all
+ERRORS: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorBody, "description": "the body is not a JSON document (bad bytes, too deep, too long a number)"},
+    401: {"model": ErrorBody, "description": "a mutation without the operator token (when one is required)"},
+    403: {"model": ErrorBody, "description": "a mutation from a page whose Origin is not allowed"},
+    404: {"model": ErrorBody, "description": "unknown callsign, scenario or run"},
+    409: {"model": ErrorBody, "description": "duplicate, overlap, name taken, a limit reached"},
+    413: {"model": ErrorBody, "description": "request body larger than the limit"},
+    415: {"model": ErrorBody, "description": "a mutation that is not JSON and carries no token (cross-site form)"},
+    422: {"model": ErrorBody, "description": "an invalid value (names the field)"},
+    503: {"model": ErrorBody, "description": "the simulation did not take the command in time; nothing changed"},
+}
+
+
 # ---------------------------------------------------------------------------- requests
 class Point(Strict):
     x: Coordinate

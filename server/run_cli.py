@@ -18,7 +18,7 @@ import numpy as np
 
 from nav_core.feasibility import sensing_warnings
 from nav_core.metrics import summary
-from nav_core.scenario import ScenarioError, Units, build_simulation, load_scenario
+from nav_core.scenario import ScenarioError, Units, build_simulation, load_scenario, parse_scenario
 from nav_core.state import MODE_NAMES, in_world
 
 
@@ -137,7 +137,10 @@ def run_command(args: argparse.Namespace) -> int:
     if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
         return _fail("--dt must be a positive number of seconds")
     if args.dt is not None:
-        scenario = scenario.model_copy(update={"dt": args.dt})
+        try:                                     # validated like the file: the dt bounds hold here too
+            scenario = parse_scenario({**scenario.model_dump(mode="json", exclude_none=True), "dt": args.dt})
+        except ScenarioError as error:
+            return _fail(f"--dt: {error}")
     duration = args.duration if args.duration is not None else scenario.duration
     warnings = sensing_warnings(scenario)
     for warning in warnings:
@@ -164,21 +167,54 @@ def run_command(args: argparse.Namespace) -> int:
                              np.round(w.position[rows, 1], 5), np.round(heading, 3), np.round(speed, 3),
                              w.priority[rows], [MODE_NAMES[m] for m in w.mode[rows]]))
 
+    store = recorder = None
+    if args.record:
+        from .run_store import RunRecorder, StoreError
+        from .runtime import open_store
+        try:
+            store = open_store(args)
+        except (StoreError, OSError) as error:
+            return _fail(f"--record: cannot open the run store: {error}")
+        run_id = store.start_run(scenario.name, scenario.model_dump(mode="json", exclude_none=True), "run")
+        recorder, next_seq = RunRecorder(store, run_id, sim), store.max_event_seq()
+
+    def record_run() -> None:
+        """The step's events, renumbered after the store's (seq is unique across runs), and the cadence."""
+        nonlocal next_seq
+        events = list(sim.events)
+        sim.events.clear()
+        for event in events:
+            next_seq += 1
+            event["seq"] = next_seq
+            event.setdefault("source", "run")
+        recorder.after_step(sim, events)
+
     bar = ProgressBar(duration, enabled=not args.no_progress)
     start = time.perf_counter()
+    status = "interrupted"
     try:
         if writer is not None:
             record()
+        if recorder is not None:
+            record_run()
         end = sim.world.time + duration
         while sim.world.time < end - 1e-9:
             sim.step()
             if writer is not None:
                 record()
+            if recorder is not None:
+                record_run()
             bar(sim.world.time, end)
+        status = "finished"
     finally:
         bar.close()
         if csv_file is not None:
             csv_file.close()
+        if store is not None:
+            recorder.checkpoint(sim)
+            store.finish_run(run_id, status)
+            store.close()
+            print(f"nfatc run: recorded as run {run_id} in {store.path}", file=sys.stderr)
     wall = time.perf_counter() - start
     result = summary(sim, wall_time=wall, scenario_name=scenario.name, units=units)
     result["units"] = scenario.units

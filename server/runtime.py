@@ -25,6 +25,7 @@ from nav_core.scenario import ScenarioError, load_scenario
 from .api import create_app
 from .security import (AccessPolicy, TokenRedactingFilter, build_policy, check_token, is_loopback,
                        origins_of)
+from .run_store import RunStore, StoreError, store_path
 from .service import FieldError, SimulationService, check_speed
 
 logger = logging.getLogger("nfatc.serve")
@@ -106,6 +107,15 @@ def start_viewer(service: SimulationService, host: str, port: int, token: str | 
     return viewer
 
 
+def open_store(args: argparse.Namespace) -> RunStore | None:
+    """The run store of ``nfatc serve`` / ``nfatc run --record``: --data-dir, else $NFATC_DATA_DIR, else
+    the user's data directory; None with --no-record."""
+    if getattr(args, "no_record", False):
+        return None
+    data_dir = getattr(args, "data_dir", None) or os.environ.get("NFATC_DATA_DIR") or None
+    return RunStore(store_path(data_dir))
+
+
 def serve_command(args: argparse.Namespace) -> int:
     """Run the service until Ctrl-C / SIGTERM; 0 on a clean stop, 2 on bad arguments, 1 if it cannot bind."""
     try:
@@ -131,11 +141,18 @@ def serve_command(args: argparse.Namespace) -> int:
         return _fail(str(error))
 
     try:
-        service = SimulationService(scenario, speed=speed, paused=bool(args.paused),
-                                    store_dir=getattr(args, "scenario_store", None),
-                                    max_aircraft=args.max_aircraft, max_uploads=args.max_uploads)
+        store = open_store(args)
+    except (StoreError, OSError) as error:
+        return _fail(f"cannot open the run store: {error}")
+    try:
+        service = SimulationService(scenario, speed=speed, paused=bool(args.paused), max_aircraft=args.max_aircraft,
+                                    max_uploads=args.max_uploads, store=store, fresh=bool(args.fresh))
     except (FieldError, OSError) as error:
+        if store is not None:
+            store.close()
         return _fail(f"bad --scenario {args.scenario!r}: {error}")
+    if service.run_id is not None:
+        logger.info("recording run %d in %s", service.run_id, store.path)
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     import uvicorn
@@ -181,7 +198,7 @@ def serve_command(args: argparse.Namespace) -> int:
                 viewer.stop()
             except Exception as error:
                 logger.warning("3D viewer did not stop cleanly: %s", error)
-        service.stop_runner()
+        service.close()                 # the runner, a last checkpoint, the store
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     logger.info("stopped")

@@ -20,12 +20,14 @@ Threading model
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import threading
 import time
 import traceback
 from collections import deque
+from contextvars import ContextVar
 from pathlib import Path
 from typing import Any, Callable
 
@@ -40,12 +42,14 @@ from nav_core.scenario import (MODE_BY_NAME, AircraftSpec, Scenario, ScenarioErr
 from nav_core.state import Mode, in_world
 
 from .catalog import MAX_UPLOADS, ScenarioCatalog
+from .checkpoint_codec import CheckpointError, decode_simulation
 # the errors and helpers are re-exported: callers import them from here with the service
 from .errors import (ConflictError, FieldError, InjectedFault, NotFoundError, ServiceBusy,  # noqa: F401
                      check_finite, check_priority, check_speed, resolve_change, validated)
-from .event_log import EventLog
+from .event_log import EVENT_CAPACITY, EventLog
 from .models import MAX_STEP_COUNT, AircraftPatch, SimulationPatch
 from .pacing import Pacer, RunnerStats, StepMeter  # noqa: F401
+from .run_store import RunRecorder, RunStore
 from .snapshot import Snapshot, build_snapshot
 
 logger = logging.getLogger("nfatc.service")
@@ -54,6 +58,11 @@ COMMAND_PICKUP_TIMEOUT = 10.0   # s a caller waits for the runner to take its co
 COMMAND_RUN_TIMEOUT = 600.0     # s a caller waits for a taken command to finish (long manual steps)
 MAX_BATCH_WALL = 0.1            # s of stepping before the runner re-reads the clock
 IDLE_WAIT = 0.25                # s the paused runner sleeps between looks at its queue
+RESUMABLE = ("live", "stopped")   # run states a restart goes on with (live: the process died)
+# commands whose effect on the world is checkpointed at once, so a restart never loses an acknowledged change
+CHECKPOINTED_COMMANDS = frozenset({"patch_aircraft", "spawn", "remove", "configure", "scenario_loaded", "reset"})
+# who sent the command being submitted (set per request by the API; None for the viewer and the runner)
+request_client: ContextVar[str | None] = ContextVar("nfatc_request_client", default=None)
 DEFAULT_MAX_AIRCRAFT = 20_000  # aircraft in one world (nfatc serve --max-aircraft)
 RUNNER_RESTARTS = 5             # runner crashes tolerated within RUNNER_CRASH_WINDOW before it stays down
 RUNNER_CRASH_WINDOW = 60.0      # s of wall time
@@ -101,10 +110,15 @@ def _number(value: Any) -> float | None:
 class Command:
     """One queued mutation: a closure, its source, and the hand-back of its result or exception."""
 
-    __slots__ = ("name", "apply", "source", "undo", "started", "done", "result", "error", "snapshot")
+    __slots__ = ("name", "apply", "source", "undo", "started", "done", "result", "error", "snapshot", "params",
+                 "client", "audit")
 
-    def __init__(self, name: str, apply: Callable[[], Any], source: str, undo: bool = True):
+    def __init__(self, name: str, apply: Callable[[], Any], source: str, undo: bool = True,
+                 params: dict[str, Any] | None = None, audit: bool = True):
         self.name, self.apply, self.source = name, apply, source
+        self.params = params or {}          # what was asked, for the audit trail
+        self.client = request_client.get()  # who asked (the caller's context)
+        self.audit = audit
         self.undo = undo                    # checkpoint the world first, to roll back if it raises
         self.started = threading.Event()
         self.done = threading.Event()
@@ -118,8 +132,10 @@ class SimulationService:
     """The one owner of the Simulation.  See the module docstring for the threading model."""
 
     def __init__(self, scenario: Scenario, speed: float | None = 1.0, paused: bool = False,
-                 store_dir: str | Path | None = None, max_aircraft: int = DEFAULT_MAX_AIRCRAFT,
-                 max_uploads: int = MAX_UPLOADS):
+                 max_aircraft: int = DEFAULT_MAX_AIRCRAFT,
+                 max_uploads: int = MAX_UPLOADS, store: RunStore | None = None, fresh: bool = False):
+        """``store``: record the run (events, commands, checkpoints, samples) and, unless ``fresh``,
+        resume the store's last run from its last checkpoint instead of starting ``scenario``."""
         self._lock = threading.RLock()              # the simulation: held for a step or a command
         self._queue_lock = threading.Lock()         # the queue and the runner flag; taken after _lock
         self._queue: deque[Command] = deque()
@@ -132,8 +148,12 @@ class SimulationService:
         self._runner_error: str | None = None       # the last crash, while it is recent or the runner is down
         self._stepper: threading.Thread | None = None  # a caller doing a multi-step request step by step
         self.max_aircraft = int(max_aircraft)
-        self.catalog = ScenarioCatalog(store_dir, max_uploads=max_uploads)
-        self._log = EventLog()
+        self.store = store
+        self._run_id: int | None = None
+        self._store_error: str | None = None       # the last failure to record (health says degraded)
+        self._recorder: RunRecorder | None = None
+        self.catalog = ScenarioCatalog(store, max_uploads=max_uploads)
+        self._log = EventLog(last_seq=store.max_event_seq() if store is not None else 0)
         self._speed = check_speed(speed)
         self._running = not paused
         self._error: str | None = None
@@ -145,11 +165,29 @@ class SimulationService:
         self._version = 0
         self._snapshot: Snapshot | None = None
         self._snapshot_of: Simulation | None = None     # the simulation the latest snapshot shows
-        self._check_size(scenario)
+        resumed = self._resumable() if store is not None and not fresh else None
+        if resumed is None and store is not None:
+            latest = store.latest_run()
+            if latest is not None and latest.status == "live":     # the process that ran it died
+                store.finish_run(latest.id, "interrupted")
+        if resumed is None:
+            self._check_size(scenario)
+            sim = simulation_of(scenario)
         with self._lock:
-            self._install(simulation_of(scenario), scenario)
-            self._record([{"type": "scenario_loaded", "scenario": scenario.name, "source": "startup"}])
+            if resumed is not None:
+                run_id, scenario, sim, checkpoint_time, events = resumed
+                self._install(sim, scenario)
+                self._log.preload(events)
+                self._run_id, self._recorder = run_id, RunRecorder(store, run_id, sim)
+                self._record([{"type": "resumed", "scenario": scenario.name, "source": "startup", "run": run_id,
+                               "from_checkpoint_t": checkpoint_time}])
+            else:
+                self._install(sim, scenario)
+                self._start_run(scenario, "startup")
+                self._record([{"type": "scenario_loaded", "scenario": scenario.name, "source": "startup"}])
+            self._checkpoint_now()
             self._publish()
+        self._flush_store()
 
     # ------------------------------------------------------------------ reads (no lock)
     def snapshot(self) -> Snapshot:
@@ -179,6 +217,80 @@ class SimulationService:
     @property
     def runner_alive(self) -> bool:
         return self._runner_alive
+
+    # ------------------------------------------------------------------ the run store
+    @property
+    def run_id(self) -> int | None:
+        """The id of the run being recorded (None without a store)."""
+        return self._run_id
+
+    def _resumable(self) -> tuple[int, Scenario, Simulation, float, list[dict[str, Any]]] | None:
+        """The store's last run, ready to go on from its last checkpoint; None to start afresh."""
+        store = self.store
+        latest = store.latest_run()
+        if latest is None or latest.status not in RESUMABLE:
+            return None
+        checkpoint = store.last_checkpoint(latest.id)
+        try:
+            if checkpoint is None:
+                raise CheckpointError("it has no checkpoint")
+            scenario = parse_scenario(store.run_scenario(latest.id))
+            sim = decode_simulation(checkpoint[2])
+        except (CheckpointError, ScenarioError) as error:
+            logger.warning("run %d cannot be resumed (%s); starting afresh", latest.id, error)
+            store.finish_run(latest.id, "unresumable")
+            return None
+        store.resume_run(latest.id, checkpoint[0])
+        last = store.max_event_seq()
+        events, _ = store.events(latest.id, since=max(0, last - EVENT_CAPACITY), limit=EVENT_CAPACITY)
+        logger.info("resuming run %d (%s) from its checkpoint at t = %g s", latest.id, scenario.name, checkpoint[0])
+        return latest.id, scenario, sim, checkpoint[0], events
+
+    def _start_run(self, scenario: Scenario, source: str) -> None:
+        """A new recorded run for the simulation just installed (the lock is held)."""
+        if self.store is None:
+            return
+        if self._run_id is not None:
+            self.store.finish_run(self._run_id, "replaced")
+        self._run_id = self.store.start_run(scenario.name, scenario.model_dump(mode="json", exclude_none=True), source)
+        self._recorder = RunRecorder(self.store, self._run_id, self._sim)
+
+    def _checkpoint_now(self) -> None:
+        if self._recorder is not None:
+            self._recorder.checkpoint(self._sim)
+
+    def _flush_store(self) -> None:
+        """Wait until everything recorded so far is committed (after a command: it is acknowledged)."""
+        if self.store is not None:
+            try:
+                self.store.flush()
+            except Exception as error:
+                logger.error("run store: %s", error)
+                self._store_error = f"{type(error).__name__}: {error}"
+
+    def _audit(self, name: str, source: str, client: str | None, params: dict[str, Any], error: BaseException | None,
+               result: Any = None) -> None:
+        """One row of the audit trail: who asked for what, when, and how it ended."""
+        if self.store is None:
+            return
+        world = self._sim.world
+        message = None if error is None else f"{type(error).__name__}: {error}"
+        if error is None and isinstance(result, dict):
+            message = json.dumps(result, default=str)[:1000]
+        self.store.add_command(self._run_id, seq_hint=self._log.last_seq, t=float(world.time),
+                               step=int(world.step_index), name=name, source=source, client=client,
+                               params=params, ok=error is None, message=message)
+
+    def close(self) -> None:
+        """Stop the runner, write a last checkpoint and close the store (the run stays resumable)."""
+        self.stop_runner()
+        if self.store is None:
+            return
+        with self._lock:
+            self._checkpoint_now()
+            if self._run_id is not None:
+                self.store.finish_run(self._run_id, "stopped")
+        self.store.close()
 
     # ------------------------------------------------------------------ runner thread
     def start_runner(self) -> None:
@@ -285,13 +397,14 @@ class SimulationService:
 
     # ------------------------------------------------------------------ commands
     def _submit(self, name: str, apply: Callable[[], Any], source: str = "api",
-                pickup_timeout: float = COMMAND_PICKUP_TIMEOUT, undo: bool = True) -> tuple[Any, Snapshot]:
+                pickup_timeout: float = COMMAND_PICKUP_TIMEOUT, undo: bool = True,
+                params: dict[str, Any] | None = None, audit: bool = True) -> tuple[Any, Snapshot]:
         """Apply ``apply`` at the next step boundary, in order; return (result, snapshot after it).
 
         Queued for the runner while it plays (without touching the simulation lock, so a slow step
         never blocks the caller past ``pickup_timeout``); applied here, under the lock, otherwise.
         """
-        command = Command(name, apply, source, undo)
+        command = Command(name, apply, source, undo, params, audit)
         with self._queue_lock:
             me = threading.current_thread()
             queued = me is not self._thread and me is not self._stepper and (
@@ -317,6 +430,8 @@ class SimulationService:
                 self._apply_locked(command)
             finally:
                 self._lock.release()
+        if audit:
+            self._flush_store()            # an acknowledged command is on disk
         if command.error is not None:
             raise command.error
         return command.result, command.snapshot
@@ -342,6 +457,11 @@ class SimulationService:
             command.error = error
         finally:
             self._collect_events(command.source)
+            if command.audit:
+                self._audit(command.name, command.source, command.client, command.params, command.error,
+                            command.result if isinstance(command.result, dict) else None)
+            if command.error is None and command.name in CHECKPOINTED_COMMANDS:
+                self._checkpoint_now()
             if self._sim is not sim or self._sim.world.time != sim_time:
                 self._pacer.anchor(self._sim.world.time)
                 self._meter.restart(self._sim.config.dt, self._speed)
@@ -371,7 +491,13 @@ class SimulationService:
         for event in events:
             event.setdefault("t", float(world.time))
             event.setdefault("step", int(world.step_index))
+        self._add_to_log(events)
+
+    def _add_to_log(self, events: list[dict[str, Any]]) -> None:
+        """The one way into the event log: numbered there, and recorded in the run store."""
         self._log.extend(events)
+        if self._recorder is not None and events:
+            self.store.add_events(self._run_id, events)
 
     def _collect_events(self, source: str | None) -> None:
         """Move the engine's new events into the service log (the engine keeps none)."""
@@ -382,7 +508,7 @@ class SimulationService:
             event.pop("seq", None)
             if source is not None:
                 event.setdefault("source", source)
-        self._log.extend(list(events))
+        self._add_to_log(list(events))
         events.clear()
 
     def _step_locked(self) -> bool:
@@ -406,6 +532,8 @@ class SimulationService:
             return False
         step_s = time.perf_counter() - started
         self._collect_events(None)
+        if self._recorder is not None:
+            self._recorder.after_step(sim, [])      # samples at 1 Hz, checkpoints every 10 s of sim time
         started = time.perf_counter()
         snapshot = self._publish()
         self._meter.record(step_s, time.perf_counter() - started, snapshot.size, snapshot.time, snapshot.step,
@@ -450,13 +578,13 @@ class SimulationService:
             self._pacer.anchor(self._sim.world.time)
             self._meter.restart(self._sim.config.dt, self._speed)
             self._wake.set()
-        _, snapshot = self._submit("play", apply, source, undo=False)
+        _, snapshot = self._submit("play", apply, source, undo=False, params={})
         return self._summary(snapshot)
 
     def pause(self, source: str = "api") -> dict[str, Any]:
         def apply() -> None:
             self._running = False
-        _, snapshot = self._submit("pause", apply, source, undo=False)
+        _, snapshot = self._submit("pause", apply, source, undo=False, params={})
         return self._summary(snapshot)
 
     def set_speed(self, speed: float | str | None, source: str = "api") -> dict[str, Any]:
@@ -466,7 +594,8 @@ class SimulationService:
             self._speed = speed
             self._pacer.anchor(self._sim.world.time)
             self._meter.restart(self._sim.config.dt, speed)
-        _, snapshot = self._submit("set_speed", apply, source, undo=False)
+        _, snapshot = self._submit("set_speed", apply, source, undo=False,
+                                   params={"speed": "max" if speed is None else speed})
         return self._summary(snapshot)
 
     def step(self, count: int = 1, source: str = "api") -> dict[str, Any]:
@@ -491,7 +620,7 @@ class SimulationService:
                 self._stepper = me          # others queue their commands; we drain them between steps
         try:
             while done < count and not failed and not self._stop.is_set():
-                ok, snapshot = self._submit("step", one_step, source, undo=False)   # each step undoes itself
+                ok, snapshot = self._submit("step", one_step, source, undo=False, audit=False)   # each step undoes itself
                 done += int(ok)
                 time.sleep(0)
         finally:
@@ -500,7 +629,13 @@ class SimulationService:
                     with self._queue_lock:
                         self._stepper = None
                     self._drain_locked()
-        return self._summary(snapshot or self.snapshot(), steps_done=done)
+            snapshot = snapshot or self.snapshot()
+            failure = RuntimeError(snapshot.error) if failed and snapshot.error else None
+            with self._lock:
+                self._audit("step", source, request_client.get(), {"count": int(count)}, failure,
+                            {"steps_done": done})
+            self._flush_store()
+        return self._summary(snapshot, steps_done=done)
 
     def reset(self, source: str = "api") -> dict[str, Any]:
         """Back to t = 0 of the scenario currently loaded (as loaded)."""
@@ -531,10 +666,12 @@ class SimulationService:
               source: str) -> dict[str, Any]:
         def apply() -> None:
             self._install(sim, scenario)
+            self._start_run(scenario, source)
             if paused is not None:
                 self._running = not paused
             self._record([{"type": kind, "scenario": scenario.name, "source": source}])
-        _, snapshot = self._submit(kind, apply, source)
+        _, snapshot = self._submit(kind, apply, source, params={"scenario": scenario.name, "paused": paused,
+                                                                "run": "new"})
         return self._summary(snapshot)
 
     def configure(self, dt: float | None = None, controller: dict[str, float] | None = None,
@@ -555,7 +692,7 @@ class SimulationService:
                 raise FieldError("controller", str(error)) from None
             self._sim.config = config.replace(params=params, dt=config.dt if dt is None else dt)
             self._record([{"type": "config_change", "source": source, "dt": self._sim.config.dt, **changes}])
-        _, snapshot = self._submit("configure", apply, source)
+        _, snapshot = self._submit("configure", apply, source, params=body)
         return self._summary(snapshot)
 
     # ------------------------------------------------------------------ fault injection (tests)
@@ -609,7 +746,8 @@ class SimulationService:
             if desired is not None:
                 self._sim.set_desired_speed(callsign, max(desired, 1e-12), source=source)
             return int(world.step_index) + 1
-        applies_at, snapshot = self._submit("patch_aircraft", apply, source)
+        applies_at, snapshot = self._submit("patch_aircraft", apply, source,
+                                            params={"callsign": callsign, **patch.model_dump(exclude_none=True)})
         return {"aircraft": self.aircraft_detail(callsign, snapshot), "applies_at_step": applies_at}
 
     def spawn_aircraft(self, spec: AircraftSpec | dict[str, Any], source: str = "api") -> dict[str, Any]:
@@ -643,14 +781,14 @@ class SimulationService:
                 other = world.callsign[present[int(np.argmin(gap))]]
                 raise ConflictError("x", f"({spec.x:g}, {spec.y:g}) overlaps {other}")
             self._sim.spawn(aircraft_rows(self._scenario, [spec], spawn_time=world.time), source=source)
-        _, snapshot = self._submit("spawn", apply, source)
+        _, snapshot = self._submit("spawn", apply, source, params=spec.model_dump(mode="json", exclude_none=True))
         return self.aircraft_detail(spec.callsign, snapshot)
 
     def remove_aircraft(self, callsign: str, source: str = "api") -> dict[str, Any]:
         def apply() -> None:
             self._index(callsign)
             self._sim.remove(callsign, source=source)
-        _, snapshot = self._submit("remove", apply, source)
+        _, snapshot = self._submit("remove", apply, source, params={"callsign": callsign})
         return {"callsign": callsign, "step": snapshot.step}
 
     def aircraft_detail(self, callsign: str, snapshot: Snapshot | None = None) -> dict[str, Any]:
@@ -738,6 +876,8 @@ class SimulationService:
             problems.append({"field": "runner", "message": f"the runner crashed and was restarted: {self._runner_error}"})
         if snapshot.error:
             problems.append({"field": "simulation", "message": f"paused after a failing step: {snapshot.error}"})
+        if self._store_error:
+            problems.append({"field": "store", "message": f"the run store failed to record: {self._store_error}"})
         return {"status": "degraded" if problems else "ok", "step": snapshot.step, "time": snapshot.time,
                 "problems": problems}
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 
 from hypothesis import HealthCheck, settings
 
@@ -10,3 +11,6 @@ settings.register_profile("ci", max_examples=60, deadline=None, derandomize=True
 settings.register_profile("dev", max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 # CI runs a fixed set of examples (reproducible); local runs draw new ones each time.
 settings.load_profile("ci" if os.environ.get("CI") else "dev")
+
+# `nfatc serve` processes started by the tests record into a throw-away run store, never the user's
+os.environ.setdefault("NFATC_DATA_DIR", tempfile.mkdtemp(prefix="nfatc-test-data-"))

@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -32,10 +33,13 @@ def free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def start_server(*extra: str) -> tuple[subprocess.Popen, str]:
+def start_server(*extra: str, data_dir: str | Path | None = None) -> tuple[subprocess.Popen, str]:
+    """A real `nfatc serve` (its own throw-away run store unless ``data_dir`` is given)."""
     port = free_port()
+    data_dir = data_dir or tempfile.mkdtemp(prefix="nfatc-serve-")
     process = subprocess.Popen([sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
-                                "--viewer-port", "0", "--scenario", "stream_crossing", *extra],
+                                "--viewer-port", "0", "--scenario", "stream_crossing", "--data-dir", str(data_dir),
+                                *extra],
                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
     base = f"http://127.0.0.1:{port}"
@@ -159,3 +163,47 @@ def test_bad_scenario_file_names_the_field(tmp_path: Path, capsys) -> None:
     assert main(["serve", "--scenario", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "aircraft[0].speed" in err
+
+
+def test_kill_9_then_restart_resumes_the_run_with_its_events_and_audit_trail(tmp_path: Path) -> None:
+    """The run store: an operator's change, acknowledged, survives kill -9; the restarted service goes on
+    from the last checkpoint with the same event numbering, and the audit trail says who did what."""
+    process, base = start_server("--paused", data_dir=tmp_path)
+    try:
+        httpx.post(f"{base}/api/simulation/step", json={"count": 150}, timeout=60.0).raise_for_status()
+        changed = httpx.patch(f"{base}/api/aircraft/A5", json={"priority": 0, "mode": "emergency"}, timeout=10.0)
+        changed.raise_for_status()
+        httpx.post(f"{base}/api/simulation/step", json={"count": 30}, timeout=60.0).raise_for_status()
+        before = httpx.get(f"{base}/api/events", params={"limit": 1000}, timeout=10.0).json()
+        run_id = httpx.get(f"{base}/api/runs", timeout=10.0).json()["runs"][-1]["id"]
+    finally:
+        process.kill()                                        # SIGKILL: no clean shutdown at all
+        process.wait(timeout=STOP_TIMEOUT)
+    process, base = start_server("--paused", data_dir=tmp_path)
+    try:
+        state = httpx.get(f"{base}/api/simulation", timeout=10.0).json()
+        assert state["scenario"] == "stream_crossing" and 150 <= state["step"] <= 180     # from its last checkpoint
+        a5 = httpx.get(f"{base}/api/aircraft/A5", timeout=10.0).json()
+        assert (a5["priority"], a5["mode"]) == (0, "emergency")                         # the change survived
+        after = httpx.get(f"{base}/api/events", params={"limit": 1000}, timeout=10.0).json()
+        seqs = [event["seq"] for event in after["events"]]
+        assert [e["seq"] for e in before["events"]] == seqs[: len(before["events"])]       # the log is intact
+        resumed = after["events"][len(before["events"])]
+        assert resumed["type"] == "resumed" and resumed["seq"] > before["next_since"]      # numbering goes on
+        page = httpx.get(f"{base}/api/events", params={"since": before["next_since"]}, timeout=10.0).json()
+        assert page["events"][0]["type"] == "resumed"                                     # old cursors still work
+        audit = httpx.get(f"{base}/api/runs/{run_id}/commands", timeout=10.0).json()["commands"]
+        patch = [c for c in audit if c["name"] == "patch_aircraft"]
+        assert patch and patch[0]["params"]["callsign"] == "A5" and patch[0]["params"]["priority"] == 0
+        assert patch[0]["source"] == "api" and patch[0]["client"].startswith("127.0.0.1") and patch[0]["ok"]
+        httpx.post(f"{base}/api/simulation/step", json={"count": 5}, timeout=60.0).raise_for_status()
+    finally:
+        stop_server(process, signal.SIGTERM)
+    process, base = start_server("--paused", "--fresh", data_dir=tmp_path)
+    try:
+        state = httpx.get(f"{base}/api/simulation", timeout=10.0).json()
+        assert state["step"] == 0
+        runs = httpx.get(f"{base}/api/runs", timeout=10.0).json()["runs"]
+        assert [run["status"] for run in runs] == ["stopped", "live"]
+    finally:
+        stop_server(process, signal.SIGTERM)

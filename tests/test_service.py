@@ -15,6 +15,7 @@ import pytest
 
 from nav_core.scenario import ScenarioError, load_scenario, parse_scenario
 from nav_core.state import Mode
+from server.run_store import RunStore
 from server.service import (ConflictError, EventLog, FieldError, NotFoundError, Pacer, ServiceBusy,
                             SimulationService, resolve_change)
 from server.snapshot import Snapshot
@@ -340,17 +341,19 @@ def test_pacer_keeps_time_and_caps_the_lag() -> None:
 
 
 # ---------------------------------------------------------------------------- scenarios
-def test_scenario_store_directory(tmp_path: Path) -> None:
-    service = SimulationService(load_scenario("stream_crossing"), paused=True, store_dir=tmp_path)
+def test_uploaded_scenarios_are_kept_in_the_run_store(tmp_path: Path) -> None:
+    store = RunStore(tmp_path / "runs.sqlite")
+    service = SimulationService(load_scenario("stream_crossing"), paused=True, store=store)
     scenario = load_scenario("three_obstacles").model_copy(update={"name": "stored_one"})
     info = service.add_scenario(scenario.model_dump())
     assert info == {"name": "stored_one", "description": scenario.description, "source": "stored"}
-    assert (tmp_path / "stored_one.yaml").exists()
+    assert store.get_scenario("stored_one")["name"] == "stored_one"
     with pytest.raises(ConflictError):
         service.add_scenario(scenario)
     with pytest.raises(ScenarioError):
         service.add_scenario({"name": "x"})
-    again = SimulationService(load_scenario("stream_crossing"), paused=True, store_dir=tmp_path)
+    service.close()
+    again = SimulationService(load_scenario("stream_crossing"), paused=True, store=RunStore(tmp_path / "runs.sqlite"))
     assert "stored_one" in again.list_scenarios()
     assert again.load("stored_one")["scenario"] == "stored_one"
     with pytest.raises(NotFoundError):

@@ -1,0 +1,446 @@
+"""The durable run store: checkpoint codec, SQLite store (WAL, batching, durability after kill -9,
+refusal of damaged files), exports and the /runs routes."""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import pickle
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+
+from nav_core.engine import Simulation
+from nav_core.generator import uniform_traffic
+from nav_core.scenario import build_simulation, load_scenario
+from nav_core.state import ARRAY_FIELDS
+from server.api import install_error_handlers
+from server.checkpoint_codec import (FORMAT_VERSION, MAGIC, CheckpointError, decode_simulation, encode_simulation)
+from server.run_store import CHECKPOINTS_KEPT, RunRecorder, RunStore, StoreCorruptError, StoreError
+from server.runs_api import runs_router
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+
+def same_world(a: Simulation, b: Simulation) -> bool:
+    for name in ARRAY_FIELDS:
+        left, right = getattr(a.world, name), getattr(b.world, name)
+        if not np.array_equal(left, right, equal_nan=left.dtype.kind == "f"):
+            return False
+    return a.world.time == b.world.time and a.world.step_index == b.world.step_index
+
+
+def step(sim: Simulation, count: int) -> None:
+    for _ in range(count):
+        sim.step()
+
+
+def event(seq: int, kind: str = "arrival", t: float = 0.0, **fields: object) -> dict[str, object]:
+    return {"seq": seq, "type": kind, "t": t, "step": int(round(t * 100)), **fields}
+
+
+@pytest.fixture
+def store(tmp_path: Path):
+    with RunStore(tmp_path / "runs.sqlite") as opened:
+        yield opened
+
+
+# --------------------------------------------------------------------------- checkpoint codec
+@pytest.mark.parametrize("name", ["stream_crossing", "emergency_reassign"])
+def test_decoded_simulation_continues_bit_identically(name: str) -> None:
+    original = build_simulation(load_scenario(name))
+    step(original, 40)
+    decoded = decode_simulation(encode_simulation(original))
+    step(original, 300)
+    step(decoded, 300)
+    assert same_world(original, decoded)
+    assert np.array_equal(original.los_keys, decoded.los_keys)
+    assert original.events == decoded.events
+
+
+def test_neighbour_cache_is_kept_for_exactness() -> None:
+    """100 aircraft: a rebuilt neighbour cache reorders the pair products and drifts in the last
+    bits; the checkpoint keeps the cache, so the continuation is exact."""
+    original = build_simulation(uniform_traffic(100, seed=3))
+    step(original, 30)
+    blob = encode_simulation(original)
+    decoded, rebuilt = decode_simulation(blob), decode_simulation(blob)
+    rebuilt.cache.invalidate()
+    for sim in (original, decoded, rebuilt):
+        step(sim, 40)
+    assert same_world(original, decoded)
+    assert not same_world(original, rebuilt)
+
+
+def test_codec_refuses_foreign_globals_and_other_formats() -> None:
+    class Exploit:
+        def __reduce__(self):
+            return (os.system, ("echo owned",))
+
+    tampered = MAGIC + FORMAT_VERSION.to_bytes(2, "big") + zlib.compress(pickle.dumps({"world": Exploit()}))
+    with pytest.raises(CheckpointError, match="not allowed"):
+        decode_simulation(tampered)
+    good = encode_simulation(build_simulation(load_scenario("stream_crossing")))
+    with pytest.raises(CheckpointError, match="format"):
+        decode_simulation(good[:8] + (FORMAT_VERSION + 1).to_bytes(2, "big") + good[10:])
+    with pytest.raises(CheckpointError):
+        decode_simulation(b"not a checkpoint")
+    with pytest.raises(CheckpointError):
+        decode_simulation(good[: len(good) // 2])
+
+
+# --------------------------------------------------------------------------- the store
+def test_database_is_in_wal_mode(store: RunStore) -> None:
+    store.start_run("r", {}, "api")
+    store.flush()
+    with sqlite3.connect(store.path) as db:
+        assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+
+
+def test_events_commands_checkpoints_and_samples_round_trip(store: RunStore) -> None:
+    run = store.start_run("stream_crossing", {"name": "stream_crossing", "units": "unitless"}, "startup")
+    store.add_events(run, [event(1, t=0.5, callsign="A1", bound=float("inf")), event(2, "stall", t=1.0)])
+    store.add_events(run, [event(3, t=1.5, pair=["A1", "A2"])])
+    record = store.add_command(run, seq_hint=3, t=1.5, step=150, name="patch_aircraft", source="viewer",
+                               client="10.0.0.7", params={"callsign": "A1", "priority": 2}, ok=True, message=None)
+    store.add_command(run, seq_hint=3, t=1.5, step=150, name="patch_aircraft", source="api", client="10.0.0.8",
+                      params={"callsign": "ZZ"}, ok=False, message="unknown callsign ZZ")
+    for k in range(CHECKPOINTS_KEPT + 2):
+        store.add_checkpoint(run, float(k), k * 100, f"blob{k}".encode())
+    callsigns = np.array(["A1", "A2", "A3"], dtype=object)
+    for k in range(3):
+        store.add_sample(run, float(k), k * 100, callsigns, np.arange(3.0) + k, -np.arange(3.0), np.full(3, 0.25),
+                         np.ones(3), np.array([1, 2, 0]), np.array([0, 0, 2]), np.array([0, 1, 0]))
+    store.flush()
+
+    events, next_since = store.events(run)
+    assert [e["seq"] for e in events] == [1, 2, 3] and next_since == 3
+    assert events[0] == {"seq": 1, "type": "arrival", "t": 0.5, "step": 50, "callsign": "A1", "bound": None}
+    assert events[2]["pair"] == ["A1", "A2"]
+    assert store.events(run, since=1, type="arrival") == ([events[2]], 3)
+    assert store.events(run, since=0, limit=2)[1] == 2
+
+    commands, _ = store.commands(run)
+    assert commands[0] == record and commands[0].client == "10.0.0.7" and commands[0].source == "viewer"
+    assert not commands[1].ok and commands[1].message == "unknown callsign ZZ"
+    assert store.commands(run, since=commands[0].id)[0] == [commands[1]]
+
+    assert store.last_checkpoint(run) == (float(CHECKPOINTS_KEPT + 1), (CHECKPOINTS_KEPT + 1) * 100,
+                                          f"blob{CHECKPOINTS_KEPT + 1}".encode())
+    columns = store.trajectories(run, 1.0, 2.0)
+    assert columns["t"].tolist() == [1.0] * 3 + [2.0] * 3
+    assert columns["callsign"].tolist() == ["A1", "A2", "A3"] * 2
+    assert columns["x"].tolist() == [1.0, 2.0, 3.0, 2.0, 3.0, 4.0]
+    assert columns["priority"].tolist() == [1, 2, 0] * 2 and columns["mode"].tolist() == [0, 0, 2] * 2
+    assert store.trajectories(run, callsign="A2")["x"].tolist() == [1.0, 2.0, 3.0]
+
+    summary = store.run(run)
+    assert summary is not None
+    assert summary.run.name == "stream_crossing" and summary.run.status == "live"
+    assert summary.event_counts == {"arrival": 2, "stall": 1} and summary.commands == 2
+    assert summary.checkpoints == CHECKPOINTS_KEPT and summary.samples == 3
+    assert summary.run.last_t == float(CHECKPOINTS_KEPT + 1)
+    assert store.run_scenario(run) == {"name": "stream_crossing", "units": "unitless"}
+    store.finish_run(run, "finished")
+    store.flush()
+    assert store.latest_run().status == "finished"
+    assert store.run(run + 1) is None
+
+
+def test_seq_and_ids_continue_across_reopen(tmp_path: Path) -> None:
+    path = tmp_path / "runs.sqlite"
+    with RunStore(path) as first:
+        run = first.start_run("a", {}, "startup")
+        first.add_events(run, [event(seq) for seq in range(1, 41)])
+        first.add_command(run, seq_hint=40, t=0.0, step=0, name="play", source="api", client=None, params={}, ok=True)
+    with RunStore(path) as second:
+        assert second.max_event_seq() == 40
+        assert second.latest_run().id == run
+        again = second.start_run("b", {}, "startup")
+        second.add_events(again, [event(41), event(5)])       # a seq already stored is ignored
+        command = second.add_command(again, seq_hint=41, t=0.0, step=0, name="pause", source="api", client=None,
+                                     params={}, ok=True)
+        second.flush()
+        assert again == run + 1 and command.id == 2
+        assert second.max_event_seq() == 41
+        assert [e["seq"] for e in second.events(again)[0]] == [41]
+
+
+def test_reads_run_concurrently_with_writes(store: RunStore) -> None:
+    run = store.start_run("busy", {}, "api")
+    store.flush()
+    seen: list[int] = []
+    errors: list[BaseException] = []
+    done = threading.Event()
+
+    def read() -> None:
+        try:
+            while not done.is_set():
+                summary = store.run(run)
+                seen.append(summary.events)
+                store.events(run, since=max(0, summary.events - 50))
+        except BaseException as error:   # surfaced below
+            errors.append(error)
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    for chunk in range(100):
+        store.add_events(run, [event(chunk * 100 + k + 1, t=chunk) for k in range(100)])
+        if chunk % 10 == 0:
+            store.flush()
+    store.flush()
+    done.set()
+    reader.join()
+    assert not errors
+    assert seen == sorted(seen) and len(seen) > 1
+    assert store.run(run).events == 10_000
+
+
+def test_a_failed_write_is_reported_by_flush(store: RunStore) -> None:
+    run = store.start_run("r", {}, "api")
+
+    def broken_encoder() -> bytes:
+        raise RuntimeError("encoder failed")
+
+    store.add_checkpoint(run, 1.0, 1, broken_encoder)
+    store.add_events(run, [event(1)])
+    with pytest.raises(StoreError, match="encoder failed"):
+        store.flush()
+    store.flush()                       # reported once; the other writes of the batch committed
+    assert store.events(run)[0][0]["seq"] == 1 and store.last_checkpoint(run) is None
+
+
+CHILD = """
+import os, signal, sys
+from nav_core.scenario import build_simulation, load_scenario
+from server.checkpoint_codec import encode_simulation
+from server.run_store import RunStore
+
+store = RunStore(sys.argv[1])
+run = store.start_run("stream_crossing", {"name": "stream_crossing"}, "startup")
+sim = build_simulation(load_scenario("stream_crossing"))
+for _ in range(120):
+    sim.step()
+store.add_checkpoint(run, sim.world.time, sim.world.step_index, encode_simulation(sim))
+for seq in range(1, 501):
+    store.add_events(run, [{"seq": seq, "type": "tick", "t": seq * 0.01, "step": seq}])
+for k in range(3):
+    store.add_command(run, seq_hint=500, t=1.2, step=120, name="patch_aircraft", source="api",
+                      client="client-%d" % k, params={"callsign": "A1", "priority": k + 1}, ok=True)
+store.flush()
+print("flushed", flush=True)
+for seq in range(501, 50001):                      # mid-stream, never flushed
+    store.add_events(run, [{"seq": seq, "type": "tick", "t": seq * 0.01, "step": seq}])
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_flushed_writes_survive_kill_9_and_the_run_resumes(tmp_path: Path) -> None:
+    path = tmp_path / "runs.sqlite"
+    child = subprocess.run([sys.executable, "-c", CHILD, str(path)], cwd=PROJECT_ROOT, capture_output=True,
+                           text=True, timeout=120)
+    assert child.returncode == -signal.SIGKILL, child.stderr
+    assert child.stdout.strip() == "flushed"
+    with RunStore(path) as store:
+        run = store.latest_run()
+        assert run is not None and run.status == "live"
+        commands, _ = store.commands(run.id)
+        assert [c.client for c in commands] == ["client-0", "client-1", "client-2"]
+        stored = []
+        since = 0
+        while True:
+            page, since = store.events(run.id, since, limit=10_000)
+            stored += [e["seq"] for e in page]
+            if len(page) < 10_000:
+                break
+        assert stored[:500] == list(range(1, 501))
+        assert stored == list(range(1, len(stored) + 1))        # whole batches only: no holes
+        assert store.max_event_seq() == len(stored)
+        t, step_index, blob = store.last_checkpoint(run.id)
+    resumed = decode_simulation(blob)
+    reference = build_simulation(load_scenario("stream_crossing"))
+    step(reference, 120)
+    assert step_index == 120 and t == reference.world.time
+    step(resumed, 200)
+    step(reference, 200)
+    assert same_world(resumed, reference)
+
+
+def test_damaged_database_files_are_refused(tmp_path: Path) -> None:
+    path = tmp_path / "runs.sqlite"
+    with RunStore(path) as store:
+        run = store.start_run("r", {}, "api")
+        store.add_events(run, [event(seq, detail="x" * 200) for seq in range(1, 2001)])
+    data = path.read_bytes()
+    truncated = tmp_path / "truncated.sqlite"
+    truncated.write_bytes(data[: len(data) * 2 // 3])
+    with pytest.raises(StoreCorruptError, match="truncated"):
+        RunStore(truncated)
+    garbage = tmp_path / "garbage.sqlite"
+    garbage.write_bytes(b"not a database" * 100)
+    with pytest.raises(StoreCorruptError, match="not an SQLite database"):
+        RunStore(garbage)
+    empty = tmp_path / "empty.sqlite"
+    empty.write_bytes(b"")
+    with pytest.raises(StoreCorruptError):
+        RunStore(empty)
+    with RunStore(path) as store:                       # the original is intact
+        assert store.run(1).events == 2000
+
+
+def test_one_writer_per_file(store: RunStore) -> None:
+    with pytest.raises(StoreError, match="another process"):
+        RunStore(store.path)
+
+
+def test_resume_drops_samples_after_the_checkpoint(store: RunStore) -> None:
+    run = store.start_run("r", {}, "api")
+    names = np.array(["A1"], dtype=object)
+    for k in range(6):
+        store.add_sample(run, float(k), k, names, [0.0], [0.0], [0.0], [1.0], [1], [0], [0])
+    store.finish_run(run, "interrupted")
+    store.resume_run(run, 3.0)
+    store.flush()
+    assert store.trajectories(run)["t"].tolist() == [0.0, 1.0, 2.0, 3.0]
+    assert store.run_info(run).status == "live"
+
+
+def test_scenarios_table(store: RunStore) -> None:
+    store.put_scenario("mine", {"name": "mine", "aircraft": []}, "upload")
+    store.put_scenario("mine", {"name": "mine", "aircraft": [1]}, "upload")
+    assert store.get_scenario("mine") == {"name": "mine", "aircraft": [1]}
+    assert [s.name for s in store.scenarios()] == ["mine"]
+    assert store.get_scenario("other") is None
+
+
+def test_recorder_cadence() -> None:
+    class Counting:
+        def __init__(self) -> None:
+            self.samples: list[float] = []
+            self.checkpoints: list[float] = []
+            self.events = 0
+
+        def add_events(self, run_id, events) -> None:
+            self.events += len(events)
+
+        def add_sample(self, run_id, t, step, callsign, *columns) -> None:
+            self.samples.append(round(t, 6))
+
+        def add_checkpoint(self, run_id, t, step, blob) -> None:
+            self.checkpoints.append(round(t, 6))
+            assert decode_simulation(blob()).world.step_index == step
+
+    sim = build_simulation(load_scenario("stream_crossing"))    # dt = 0.01
+    counting = Counting()
+    recorder = RunRecorder(counting, 1, sim)  # type: ignore[arg-type]
+    for _ in range(2100):
+        sim.step()
+        recorder.after_step(sim, [])
+    assert counting.samples == [0.01] + [float(k) for k in range(1, 22)]
+    assert counting.checkpoints == [0.01, 10.0, 20.0]
+
+
+# --------------------------------------------------------------------------- the /runs routes
+@pytest.fixture
+def recorded(store: RunStore) -> tuple[TestClient, RunStore, int]:
+    scenario = load_scenario("stream_crossing")
+    sim = build_simulation(scenario)
+    run = store.start_run(scenario.name, scenario.model_dump(mode="json"), "startup")
+    recorder = RunRecorder(store, run, sim)
+    seq = 0
+    for _ in range(500):
+        sim.step()
+        seq += 1
+        recorder.after_step(sim, [event(seq, "tick" if seq % 2 else "tock", t=sim.world.time, n=seq)])
+    store.add_command(run, seq_hint=seq, t=sim.world.time, step=500, name="patch_aircraft", source="viewer",
+                      client="10.1.1.1", params={"callsign": "A1", "priority": 3}, ok=True)
+    store.flush()
+    app = FastAPI()
+    install_error_handlers(app)
+    app.include_router(runs_router(lambda: store), prefix="/api")
+    return TestClient(app), store, run
+
+
+def test_runs_list_summary_events_and_commands(recorded) -> None:
+    client, store, run = recorded
+    assert [r["id"] for r in client.get("/api/runs").json()["runs"]] == [run]
+    summary = client.get(f"/api/runs/{run}").json()
+    assert summary["event_counts"] == {"tick": 250, "tock": 250} and summary["samples"] == 6
+    assert summary["checkpoints"] == 1 and summary["commands"] == 1 and summary["last_step"] == 500
+    page = client.get(f"/api/runs/{run}/events", params={"since": 10, "limit": 3}).json()
+    assert [e["seq"] for e in page["events"]] == [11, 12, 13] and page["next_since"] == 13
+    page = client.get(f"/api/runs/{run}/events", params={"type": "tock", "since": 490}).json()
+    assert [e["seq"] for e in page["events"]] == [492, 494, 496, 498, 500] and page["next_since"] == 500
+    audit = client.get(f"/api/runs/{run}/commands").json()
+    assert audit["commands"][0]["client"] == "10.1.1.1" and audit["commands"][0]["params"]["priority"] == 3
+    assert client.get(f"/api/runs/{run}/scenario").json()["name"] == "stream_crossing"
+
+
+def test_trajectories_json(recorded) -> None:
+    client, store, run = recorded
+    body = client.get(f"/api/runs/{run}/trajectories", params={"from": 1, "to": 3, "callsign": "A2"}).json()
+    assert body["t"] == pytest.approx([1.0, 2.0, 3.0]) and set(body["callsign"]) == {"A2"}
+    assert body["mode"] == ["normal"] * 3 and not body["truncated"]
+    stored = store.trajectories(run, 1, 3, callsign="A2")
+    assert body["x"] == stored["x"].tolist() and body["heading_rad"] == stored["heading"].tolist()
+    limited = client.get(f"/api/runs/{run}/trajectories", params={"limit": 7}).json()
+    assert limited["truncated"] and limited["rows"] == 5 and limited["next_from"] == pytest.approx(1.0)
+
+
+def test_csv_and_parquet_exports(recorded) -> None:
+    client, store, run = recorded
+    stored = store.trajectories(run)
+    response = client.get(f"/api/runs/{run}/export", params={"what": "trajectories", "format": "csv"})
+    assert response.status_code == 200 and response.headers["content-type"].startswith("text/csv")
+    assert f'filename="run-{run}-trajectories.csv"' in response.headers["content-disposition"]
+    rows = list(csv.DictReader(io.StringIO(response.text)))
+    assert len(rows) == stored["t"].size
+    assert [float(r["x"]) for r in rows] == stored["x"].tolist() and rows[0]["status"] == "active"
+
+    response = client.get(f"/api/runs/{run}/export", params={"what": "trajectories", "format": "parquet"})
+    assert response.headers["content-type"] == "application/vnd.apache.parquet"
+    table = pq.read_table(io.BytesIO(response.content))
+    assert table.column("x").to_pylist() == stored["x"].tolist()
+    assert table.column("callsign").to_pylist() == stored["callsign"].tolist()
+
+    response = client.get(f"/api/runs/{run}/export", params={"what": "events", "format": "parquet", "type": "tick"})
+    events = pq.read_table(io.BytesIO(response.content))
+    assert events.num_rows == 250 and events.column("seq").to_pylist()[:2] == [1, 3]
+    response = client.get(f"/api/runs/{run}/export", params={"what": "commands", "format": "csv"})
+    assert list(csv.DictReader(io.StringIO(response.text)))[0]["client"] == "10.1.1.1"
+
+
+def test_unknown_run_is_404_and_bad_values_422(recorded) -> None:
+    client, _, run = recorded
+    for path in ("/api/runs/99", "/api/runs/99/events", "/api/runs/99/trajectories", "/api/runs/99/export"):
+        response = client.get(path)
+        assert response.status_code == 404
+        assert response.json() == {"detail": [{"field": "run_id", "message": "no run 99"}]}
+    for params, field in (({"limit": 0}, "limit"), ({"since": -1}, "since")):
+        response = client.get(f"/api/runs/{run}/events", params=params)
+        assert response.status_code == 422 and response.json()["detail"][0]["field"] == field
+    for params, field in (({"from": "nan"}, "from"), ({"from": 3, "to": 1}, "from"), ({"from": "soon"}, "from")):
+        response = client.get(f"/api/runs/{run}/trajectories", params=params)
+        assert response.status_code == 422 and response.json()["detail"][0]["field"] == field
+    response = client.get(f"/api/runs/{run}/export", params={"format": "xlsx"})
+    assert response.status_code == 422 and response.json()["detail"][0]["field"] == "format"
+
+
+def test_routes_without_a_store() -> None:
+    app = FastAPI()
+    install_error_handlers(app)
+    app.include_router(runs_router(lambda: None), prefix="/api")
+    client = TestClient(app)
+    assert client.get("/api/runs").json() == {"runs": []}
+    assert client.get("/api/runs/1").status_code == 404
