@@ -3,12 +3,14 @@
 #   docker run --rm -p 8000:8000 -p 8080:8080 nfatc
 #   docker run --rm -p 8000:8000 -p 8080:8080 nfatc nfatc serve --host 0.0.0.0 --scenario stream_crossing
 # Bound to 0.0.0.0, changes need the operator token: -e NFATC_TOKEN=... or the one printed in the log.
+# Runs are recorded in /data (a volume): -v nfatc-data:/data keeps them, and the last run resumes, across containers.
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    PIP_NO_CACHE_DIR=1
+    PIP_NO_CACHE_DIR=1 \
+    NFATC_DATA_DIR=/data
 
 WORKDIR /app
 # The parts of the repository the service runs from (not a local .venv or .git).  web/ and
@@ -22,6 +24,7 @@ COPY scenarios/ scenarios/
 RUN pip install -e .
 
 EXPOSE 8000 8080
+VOLUME ["/data"]
 
 HEALTHCHECK --interval=30s --timeout=5s --start-period=20s --retries=3 \
     CMD python -c "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=4).status == 200 else 1)"

@@ -38,7 +38,9 @@ KNOTS_TO_NM_PER_S = 1.0 / 3600.0
 MAX_LENGTH = 1e5            # nm (atc) or units: positions, fixes, sector and sensing radii
 MIN_RADIUS = 1e-6           # nm or units: the smallest separation radius r_i
 MAX_SPEED = 1e4             # kt (atc) or units/s: u_d, band ends
+MIN_SPEED = 1e-6            # the smallest speed that is not zero (a band end, u_d of a flying aircraft)
 MAX_RATE = 1e3              # kt/s (atc) or units/s^2: acceleration limits; deg/s for turn rates
+MIN_RATE = 1e-6
 DT_MIN, DT_MAX = 1e-4, 60.0  # s: the time step (the clock must advance, a step must stay a step)
 MAX_DURATION = 1e7          # s (about 116 days)
 MAX_AIRCRAFT = 100_000      # entries of one scenario file (the service has its own, lower, world limit)
@@ -54,20 +56,17 @@ def integral_number(value: Any) -> Any:
 
 
 AircraftTypeName = Literal[tuple(AIRCRAFT_TYPES)]  # type: ignore[valid-type]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Coordinate = Annotated[float, Field(ge=-MAX_LENGTH, le=MAX_LENGTH, allow_inf_nan=False)]
-Length = Annotated[float, Field(gt=0, le=MAX_LENGTH, allow_inf_nan=False)]
+Length = Annotated[float, Field(ge=MIN_RADIUS, le=MAX_LENGTH, allow_inf_nan=False)]
 Radius = Annotated[float, Field(ge=MIN_RADIUS, le=MAX_LENGTH, allow_inf_nan=False)]
 Speed = Annotated[float, Field(ge=0, le=MAX_SPEED, allow_inf_nan=False)]
-PositiveSpeed = Annotated[float, Field(gt=0, le=MAX_SPEED, allow_inf_nan=False)]
-Rate = Annotated[float, Field(gt=0, le=MAX_RATE, allow_inf_nan=False)]
+PositiveSpeed = Annotated[float, Field(ge=MIN_SPEED, le=MAX_SPEED, allow_inf_nan=False)]
+Rate = Annotated[float, Field(ge=MIN_RATE, le=MAX_RATE, allow_inf_nan=False)]
 HeadingDeg = Annotated[float, Field(ge=-3600, le=3600, allow_inf_nan=False)]
 TimeStep = Annotated[float, Field(ge=DT_MIN, le=DT_MAX, allow_inf_nan=False)]
-Duration = Annotated[float, Field(gt=0, le=MAX_DURATION, allow_inf_nan=False)]
+Duration = Annotated[float, Field(ge=DT_MIN, le=MAX_DURATION, allow_inf_nan=False)]
 Instant = Annotated[float, Field(ge=0, le=MAX_DURATION, allow_inf_nan=False)]
-Seconds = Annotated[float, Field(gt=0, le=MAX_DURATION, allow_inf_nan=False)]
+Seconds = Annotated[float, Field(ge=DT_MIN, le=MAX_DURATION, allow_inf_nan=False)]
 PriorityClass = Annotated[int, Field(strict=True, ge=0, le=1000), BeforeValidator(integral_number)]
 ModeName = Literal["normal", "faulty", "emergency", "obstacle", "moving_obstacle"]
 MODE_BY_NAME = {"normal": Mode.NORMAL, "faulty": Mode.FAULTY, "emergency": Mode.EMERGENCY,
@@ -92,22 +91,22 @@ class Strict(BaseModel):
 
 class ControllerSpec(Strict):
     k: Annotated[float, Field(ge=1, le=20, allow_inf_nan=False)] = 4.0
-    coop_threshold: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.3
+    coop_threshold: Annotated[float, Field(ge=1e-3, lt=1, allow_inf_nan=False)] = 0.3   # X (divides f_i)
     coop_max: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.05
     eps: Annotated[float, Field(ge=1e-9, le=100, allow_inf_nan=False)] | None = None          # 1/length; None: 0.8 * 2 min(d_i) / R_w^2 (spec's rule)
-    eps_omega: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 0.1
-    k_phi: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 2.0
+    eps_omega: Annotated[float, Field(ge=1e-6, le=10, allow_inf_nan=False)] = 0.1
+    k_phi: Annotated[float, Field(ge=1e-6, le=100, allow_inf_nan=False)] = 2.0
     separation_buffer: Annotated[float, Field(ge=0, le=MAX_LENGTH, allow_inf_nan=False)] = 0.0   # length added to r_i + r_j in the field only
     # the envelope controller (aircraft profile) and the liveness rules; see nav_core.params.GuardParams
     law: Literal["envelope", "paper"] = "envelope"
-    lookahead: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] | None = None      # s; None: from the envelope (90 deg turn + reaction, >= 120 s)
+    lookahead: Annotated[float, Field(ge=DT_MIN, le=3600, allow_inf_nan=False)] | None = None      # s; None: from the envelope (90 deg turn + reaction, >= 120 s)
     margin: Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] = 0.15   # fraction of r_i + r_j
     reaction_time: Annotated[float, Field(ge=0, le=600, allow_inf_nan=False)] | None = None   # s; None: 10 (atc), 0 (unitless)
     headings: Annotated[int, Field(strict=True, ge=4, le=180), BeforeValidator(integral_number)] = 24
     guidance_radius: Length | None = None   # length; None: 2 x the largest r_i + r_j (at most R_s)
     reciprocal: bool = False               # True: equal classes plan to share each conflict half and half
     stall_window: Seconds | None = None   # s; None: 300 s (atc: about one full orbit), 5 s (unitless)
-    stall_progress: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.05
+    stall_progress: Annotated[float, Field(ge=1e-6, lt=1, allow_inf_nan=False)] = 0.05
     boost_time: Seconds | None = None     # s; None: 1.5 x stall_window
     boost_aircraft: bool = False           # also give stalled aircraft-profile rows temporary right of way
     # s; an aircraft with right of way avoids a lower class that has not yielded within this time
@@ -129,7 +128,7 @@ class LimitsSpec(Strict):
     turn_rate_max: Rate | None = None    # deg/s
     acceleration_max: Rate | Unlimited | None = None   # speed units per second (kt/s for atc)
     deceleration_max: Rate | Unlimited | None = None
-    bank_angle_max: Annotated[float, Field(gt=0, lt=80, allow_inf_nan=False)] | Unlimited | None = None  # deg
+    bank_angle_max: Annotated[float, Field(ge=0.1, lt=80, allow_inf_nan=False)] | Unlimited | None = None  # deg
     roll_time: Annotated[float, Field(ge=0, le=600, allow_inf_nan=False)] | None = None     # s from wings level to the full turn rate
     speed_cap_factor: Annotated[float, Field(ge=1, le=100, allow_inf_nan=False)] = 2.0
 
@@ -165,7 +164,7 @@ class AircraftSpec(Strict):
     speed_max: PositiveSpeed | None = None
     acceleration_max: Rate | None = None
     deceleration_max: Rate | None = None
-    bank_angle_max: Annotated[float, Field(gt=0, lt=80, allow_inf_nan=False)] | None = None
+    bank_angle_max: Annotated[float, Field(ge=0.1, lt=80, allow_inf_nan=False)] | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> "AircraftSpec":

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import math
 from pathlib import Path
 from typing import Annotated, Any
@@ -37,6 +38,7 @@ from .service import ConflictError, FieldError, NotFoundError, ServiceBusy, Simu
 from .security import AccessPolicy, install_security
 from .snapshot import Snapshot
 
+logger = logging.getLogger("nfatc.api")
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 STREAM_MAX_HZ = 10.0
 
@@ -51,6 +53,13 @@ HTTP_ERROR_FIELDS = {400: "body", 401: "authorization", 403: "origin", 404: "pat
 
 
 def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(Exception)
+    async def unexpected(request: Request, error: Exception) -> JSONResponse:
+        """A bug, not a bad request: logged with its traceback, answered in the same JSON shape."""
+        logger.error("%s %s failed", request.method, request.url.path, exc_info=error)
+        return _error(500, [{"field": "server", "message": f"internal error ({type(error).__name__}); "
+                             "the simulation is unchanged and the error is logged"}])
+
     @app.exception_handler(StarletteHTTPException)
     async def http_error(_: Request, error: StarletteHTTPException) -> JSONResponse:
         """Starlette's and FastAPI's own errors (a body that is not JSON at all, an unknown path, a

@@ -100,11 +100,25 @@ class Point(Strict):
     y: Coordinate
 
 
+# AircraftPatch's rule, in JSON Schema: a class-0 mode goes with priority 0, normal with a class >= 1
+PATCH_RULES = {"allOf": [
+    {"if": {"required": ["mode"], "properties": {"mode": {"enum": ["faulty", "emergency", "obstacle", "moving_obstacle"]}}},
+     "then": {"properties": {"priority": {"const": 0}}}},
+    {"if": {"required": ["mode"], "properties": {"mode": {"const": "normal"}}},
+     "then": {"properties": {"priority": {"minimum": 1}}}},
+]}
+
+
+def _patch_schema(schema: dict[str, Any]) -> None:
+    _partial_schema(schema)
+    schema.update(PATCH_RULES)
+
+
 class AircraftPatch(PartialBody):
     """The operator's lever.  {"priority": 0} or {"priority": 0, "mode": "emergency"} declares an
     emergency; a class >= 1 returns the aircraft to normal NF control.  At least one field."""
 
-    model_config = ConfigDict(json_schema_extra=_partial_schema)
+    model_config = ConfigDict(json_schema_extra=_patch_schema)
 
     priority: Priority | None = None
     mode: ModeName | None = None

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import tempfile
-from typing import Any, Callable, Iterator
+from typing import Annotated, Any, Callable, Iterator, Literal
 
 import numpy as np
 from fastapi import APIRouter, Query
@@ -104,27 +104,17 @@ class TrajectoryColumns(BaseModel):
     status: list[str]
 
 
+# the query parameters' bounds, stated in the OpenAPI schema
+Since = Annotated[int, Query(ge=0, le=2 ** 62, description="the next_since of the previous page")]
+PageLimit = Annotated[int, Query(ge=1, le=MAX_PAGE)]
+From = Annotated[float | None, Query(alias="from", allow_inf_nan=False, description="sim time, s")]
+To = Annotated[float | None, Query(alias="to", allow_inf_nan=False, description="sim time, s")]
+Callsign = Annotated[str | None, Query(max_length=16)]
+
+
 def _run_model(info: RunInfo) -> dict[str, Any]:
     return {"id": info.id, "name": info.name, "source": info.source, "started": info.started,
             "finished": info.finished, "status": info.status, "last_t": info.last_t, "last_step": info.last_step}
-
-
-def _check_count(field: str, value: int, minimum: int, maximum: int) -> int:
-    if not minimum <= value <= maximum:
-        raise FieldError(field, f"must be in {minimum}..{maximum}")
-    return value
-
-
-def _check_time(field: str, value: float | None) -> float | None:
-    if value is not None and not math.isfinite(value):
-        raise FieldError(field, "must be a finite number of seconds")
-    return value
-
-
-def _check_choice(field: str, value: str, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        raise FieldError(field, f"must be one of {', '.join(choices)}")
-    return value
 
 
 def _json_list(values: np.ndarray) -> list[Any]:
@@ -170,29 +160,23 @@ def runs_router(store_provider: Callable[[], RunStore | None]) -> APIRouter:
         return scenario
 
     @router.get("/{run_id}/events", response_model=EventPage)
-    def run_events(run_id: int, since: int = 0, type: str | None = None, limit: int = 100) -> dict[str, Any]:
-        _check_count("since", since, 0, 2 ** 62)
-        _check_count("limit", limit, 1, MAX_PAGE)
+    def run_events(run_id: int, since: Since = 0, type: Annotated[str | None, Query(max_length=64)] = None,
+                   limit: PageLimit = 100) -> dict[str, Any]:
         events, next_since = store_of(run_id).events(run_id, since, type, limit)
         return {"run_id": run_id, "events": events, "next_since": next_since}
 
     @router.get("/{run_id}/commands", response_model=CommandPage)
-    def run_commands(run_id: int, since: int = 0, limit: int = 100) -> dict[str, Any]:
-        _check_count("since", since, 0, 2 ** 62)
-        _check_count("limit", limit, 1, MAX_PAGE)
+    def run_commands(run_id: int, since: Since = 0, limit: PageLimit = 100) -> dict[str, Any]:
         records, next_since = store_of(run_id).commands(run_id, since, limit)
         return {"run_id": run_id, "next_since": next_since,
                 "commands": [{name: getattr(r, name) for name in CommandModel.model_fields} for r in records]}
 
     @router.get("/{run_id}/trajectories", response_model=TrajectoryColumns)
-    def run_trajectories(run_id: int, t_from: float | None = Query(None, alias="from"),
-                         t_to: float | None = Query(None, alias="to"), callsign: str | None = None,
-                         limit: int = DEFAULT_TRAJECTORY_ROWS) -> dict[str, Any]:
-        _check_time("from", t_from)
-        _check_time("to", t_to)
+    def run_trajectories(run_id: int, t_from: From = None, t_to: To = None, callsign: Callsign = None,
+                         limit: Annotated[int, Query(ge=1, le=MAX_TRAJECTORY_ROWS)] = DEFAULT_TRAJECTORY_ROWS) \
+            -> dict[str, Any]:
         if t_from is not None and t_to is not None and t_from > t_to:
             raise FieldError("from", "must be <= to")
-        _check_count("limit", limit, 1, MAX_TRAJECTORY_ROWS)
         store = store_of(run_id)
         units = run_units(store, run_id)
         parts: list[dict[str, Any]] = []
@@ -211,15 +195,12 @@ def runs_router(store_provider: Callable[[], RunStore | None]) -> APIRouter:
                 "truncated": next_from is not None, "next_from": next_from, **columns}
 
     @router.get("/{run_id}/export")
-    def run_export(run_id: int, what: str = "trajectories", format: str = "csv",
-                   t_from: float | None = Query(None, alias="from"), t_to: float | None = Query(None, alias="to"),
-                   callsign: str | None = None, type: str | None = None) -> StreamingResponse:
+    def run_export(run_id: int, what: Literal["trajectories", "events", "commands"] = "trajectories",
+                   format: Literal["csv", "parquet"] = "csv", t_from: From = None, t_to: To = None,
+                   callsign: Callsign = None, type: Annotated[str | None, Query(max_length=64)] = None) \
+            -> StreamingResponse:
         """A whole table of the run as a CSV or Parquet download (what = trajectories, events or
         commands; from / to / callsign filter trajectories, type filters events)."""
-        _check_choice("what", what, tuple(SCHEMAS))
-        _check_choice("format", format, tuple(MEDIA_TYPES))
-        _check_time("from", t_from)
-        _check_time("to", t_to)
         store = store_of(run_id)
         options: dict[str, Any] = {}
         if what == "trajectories":

@@ -19,8 +19,9 @@ The layers, outermost first (every refusal is the project's JSON error body
 4. Token and CSRF: a mutating request (any method but GET/HEAD/OPTIONS) needs
    ``Authorization: Bearer <token>`` or ``X-NFATC-Token: <token>`` when the token is required
    (else 401, field ``authorization``); a presented but wrong token is always 401.  Without the
-   token header a mutation must be JSON (``application/json`` or ``+json``), so a cross-site form
-   post is refused with 415, field ``content-type``.  A websocket needs the token (``?token=`` or
+   token header a mutation must be JSON (``application/json`` or ``+json``) or have no body at all,
+   so a cross-site form post is refused with 415, field ``content-type``.  Only POST, PUT, PATCH and
+   DELETE count as mutations; another method gets the app's 405.  A websocket needs the token (``?token=`` or
    the header) when it is required, else its handshake is refused (403, field ``token``).
 
 Reads (GET/HEAD) never need the token: read-only clients see everything.
@@ -51,6 +52,8 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 LOOPBACK_HOSTS: tuple[str, ...] = ("localhost", "127.0.0.1", "::1")
 WILDCARD_HOSTS: tuple[str, ...] = ("0.0.0.0", "::", "")
 SAFE_METHODS: frozenset[str] = frozenset({"GET", "HEAD", "OPTIONS"})
+# the methods that change something; any other method no route takes gets its 405 from the app
+MUTATING_METHODS: frozenset[str] = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 TOKEN_HEADER = "x-nfatc-token"
 TOKEN_QUERY = "token"
 MIN_TOKEN_LENGTH = 16
@@ -219,6 +222,13 @@ def presented_token(headers: Headers) -> str | None:
     return None
 
 
+def _bodiless(headers: Headers) -> bool:
+    """No body and no content type: ``curl -X POST .../pause``.  Not a cross-site form (an HTML form
+    always sends a content type), and a script on another page is stopped by the Origin check."""
+    return "content-type" not in headers and "transfer-encoding" not in headers and \
+        headers.get("content-length", "0").strip() == "0"
+
+
 def _is_json(content_type: str | None) -> bool:
     media = (content_type or "").split(";", 1)[0].strip().lower()
     return media == "application/json" or (media.startswith("application/") and media.endswith("+json"))
@@ -291,7 +301,7 @@ class OperatorCheck:
         self.policy = policy
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] == "http" and scope["method"] not in SAFE_METHODS:
+        if scope["type"] == "http" and scope["method"] in MUTATING_METHODS:
             headers = Headers(scope=scope)
             token = presented_token(headers)
             if token is not None and self.policy.token is not None and not token_matches(token, self.policy.token):
@@ -304,7 +314,7 @@ class OperatorCheck:
                               "'Authorization: Bearer <token>' or 'X-NFATC-Token: <token>'); reading does not",
                               {"WWW-Authenticate": "Bearer"})
                 return
-            if token is None and not _is_json(headers.get("content-type")):
+            if token is None and not _is_json(headers.get("content-type")) and not _bodiless(headers):
                 await _refuse(scope, receive, send, 415, "content-type",
                               "a request that changes the simulation must be JSON (content-type: "
                               "application/json) or carry the X-NFATC-Token header; form posts are refused")
@@ -384,9 +394,9 @@ def _routes_of(routes: Sequence[BaseRoute], prefix: str = "") -> Iterator[tuple[
 
 
 def mutating_routes(app: Any) -> list[tuple[str, str]]:
-    """Every (method, path) of ``app`` that is not a read (GET/HEAD/OPTIONS), mounts included."""
+    """Every (method, path) of ``app`` with a mutating method (POST/PUT/PATCH/DELETE), mounts included."""
     found = {(method, path) for path, methods, _ in _routes_of(app.routes)
-             for method in (methods or ()) if method not in SAFE_METHODS}
+             for method in (methods or ()) if method in MUTATING_METHODS}
     return sorted(found, key=lambda item: (item[1], item[0]))
 
 

@@ -136,7 +136,7 @@ def test_the_token_is_compared_in_constant_time_and_exactly() -> None:
     ({"content-type": "application/x-www-form-urlencoded"}, b"confirm=1"),
     ({"content-type": "multipart/form-data; boundary=xyz"}, b"--xyz\r\n\r\nx\r\n--xyz--\r\n"),
     ({"content-type": "text/plain"}, b"{}"),
-    ({}, b""),
+    ({"content-length": "3"}, b"x=1"),
 ])
 def test_form_style_post_is_refused_and_the_world_is_unchanged(open_client: TestClient, headers: dict[str, str],
                                                               body: bytes) -> None:
@@ -159,6 +159,19 @@ def test_form_post_without_the_token_is_refused_when_it_is_required(client: Test
     assert world(client) == before
     # a bodiless command with the token header needs no content type
     assert client.post("/api/simulation/reset", headers=WITH_TOKEN).json()["step"] == 0
+
+
+def test_a_bodiless_command_needs_no_content_type_but_a_foreign_page_cannot_send_it(open_client: TestClient) -> None:
+    """An HTML form always sends a content type; a script on another page sends its Origin."""
+    assert open_client.post("/api/simulation/step", headers=JSON, json={"count": 2}).json()["step"] == 2
+    response = open_client.post("/api/simulation/reset", headers={"origin": "http://evil.example"})
+    assert response.status_code == 403 and field_of(response) == "origin"
+    assert open_client.post("/api/simulation/reset").json()["step"] == 0          # curl -X POST .../reset
+
+
+def test_methods_no_route_takes_get_405_not_a_csrf_refusal(open_client: TestClient) -> None:
+    response = open_client.request("TRACE", "/api/viewer")
+    assert response.status_code == 405 and response.headers["allow"] == "GET"
 
 
 def test_json_subtypes_count_as_json(open_client: TestClient) -> None:
