@@ -12,6 +12,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -207,3 +208,17 @@ def test_kill_9_then_restart_resumes_the_run_with_its_events_and_audit_trail(tmp
         assert [run["status"] for run in runs] == ["stopped", "live"]
     finally:
         stop_server(process, signal.SIGTERM)
+
+
+def test_sigterm_stops_within_2_s_during_a_long_step_request() -> None:
+    process, base = start_server("--paused")
+    worker = threading.Thread(target=lambda: httpx.post(f"{base}/api/simulation/step", json={"count": 10_000},
+                                                        timeout=120.0), daemon=True)
+    worker.start()
+    deadline = time.monotonic() + 20
+    while httpx.get(f"{base}/api/simulation", timeout=10.0).json()["step"] < 20:
+        assert time.monotonic() < deadline, "the long step request did not start"
+        time.sleep(0.05)
+    started = time.monotonic()
+    code, _ = stop_server(process, signal.SIGTERM)
+    assert code == 0 and time.monotonic() - started < 2.0
