@@ -28,7 +28,7 @@ from starlette.routing import Match, Mount
 
 from nav_core.scenario import Scenario, ScenarioError
 
-from .models import (ERRORS, AircraftPatch, AircraftPatchResult, AircraftState, ErrorBody, EventsPage, FieldGrid, Health,
+from .models import (ERRORS, AircraftPatch, AircraftPatchResult, AircraftState, EventsPage, FieldGrid, Health,
                      LoadRequest, ModeName, Removed, RunState, ScenarioInfo, SimulationPatch, SimulationState,
                      SpawnRequest, StatusName, StepRequest, ViewerInfo)
 from .errors import validation_problems

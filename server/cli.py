@@ -1,8 +1,9 @@
-"""The `nfatc` command line: `run` (headless fast-time), `figures` (the paper's plots), `serve` (the service).
+"""The `nfatc` command line: `run` (headless fast-time), `figures` (the paper's plots), `serve` (the service),
+`replay` (a recorded run in the 3D viewer).
 
 Owns argument parsing and exit codes only: a bad scenario or argument prints one message naming the
 problem and exits 2; everything else is delegated (nav_core for runs, server.runtime for serve,
-server.figures for plots, server.report for summaries).
+server.figures for plots, server.report for summaries, server.replay for replays).
 """
 
 from __future__ import annotations
@@ -28,6 +29,15 @@ def _parser() -> argparse.ArgumentParser:
 
     figures = sub.add_parser("figures", help="PNG figures of the paper (shapes, Phi cuts and maps, trajectories)")
     figures.add_argument("--out", default="figures", help="output directory")
+
+    replay = sub.add_parser("replay", help="play a recorded run into the 3D viewer (read-only)")
+    replay.add_argument("run", metavar="RUN", help="the run's id (see GET /api/runs), or 'latest'")
+    replay.add_argument("--data-dir", default=None, metavar="DIR",
+                        help="the run store's directory (default: $NFATC_DATA_DIR, else the user's data directory)")
+    replay.add_argument("--host", default="127.0.0.1", help="address the viewer binds to")
+    replay.add_argument("--viewer-port", type=int, default=8080, help="viser viewer port (0: any free port)")
+    replay.add_argument("--speed", default="1.0", help="playback rate: sim seconds per wall second (changeable in "
+                                                       "the viewer)")
 
     serve = sub.add_parser("serve", help="the live simulation service (REST API, console, 3D viewer)")
     serve.add_argument("--scenario", default="sector_random_50", help="bundled scenario name or path")
@@ -66,6 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "run":
         from .run_cli import run_command
         return run_command(args)
+    if args.command == "replay":
+        from .replay import replay_command
+        return replay_command(args)
     if args.command == "figures":
         from .figures import figures_command
         return figures_command(args)

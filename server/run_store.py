@@ -254,6 +254,24 @@ def check_database_file(path: Path) -> None:
                                 f"{pages} pages of {page_size}): refusing to open it")
 
 
+def check_store_contents(db: sqlite3.Connection, path: Path, created: bool) -> None:
+    """StoreCorruptError unless the open database passes ``PRAGMA quick_check`` and is a run store of
+    this schema version (``created``: the writer may be about to create the tables of a new file)."""
+    problems = [row[0] for row in db.execute("PRAGMA quick_check")]
+    if problems != ["ok"]:
+        raise StoreCorruptError(f"run store {path.name} fails its integrity check ({'; '.join(problems[:3])}): "
+                                "refusing to open it")
+    tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    if not tables and created:
+        return
+    version = db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone() if "meta" in tables \
+        else None
+    if not {"runs", "samples", "events"} <= tables or version is None:
+        raise StoreCorruptError(f"{path.name} is an SQLite file but not a run store (no runs table)")
+    if int(version[0]) != SCHEMA_VERSION:
+        raise StoreError(f"run store {path.name} has schema {version[0]}, this version reads {SCHEMA_VERSION}")
+
+
 def _lock(path: Path) -> IO[bytes]:
     """An exclusive lock on ``path`` held while the store is open: one writing process per file
     (the ids of runs and commands are allocated in this process).  Released by the OS if it dies."""
@@ -278,8 +296,184 @@ def _unpack(blob: bytes, dtype: str, n: int) -> np.ndarray:
     return values
 
 
-class RunStore:
-    """The run database at ``path`` (created if absent).  Thread-safe; one per file and process."""
+class RunReader:
+    """The reading half of a run store: every query, over an existing store file, with no writer and
+    no lock (WAL readers never block the process that records, nor does it block them).  The file is
+    checked at open like the writer checks it.  ``nfatc replay`` and other readers use it directly."""
+
+    def __init__(self, path: str | os.PathLike[str]):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"no run store {self.path.name} in {self.path.parent}")
+        check_database_file(self.path)
+        self._read_uri = self.path.resolve().as_uri() + "?mode=ro"
+        try:
+            with self._reading() as db:
+                check_store_contents(db, self.path, created=False)
+        except sqlite3.DatabaseError as error:
+            raise StoreCorruptError(f"run store {self.path.name} cannot be read ({error}): refusing to open it") \
+                from None
+
+    def close(self, timeout: float | None = None) -> None:
+        """Nothing to release: every read opens and closes its own connection."""
+
+    def __enter__(self) -> "RunReader":
+        return self
+
+    def __exit__(self, *_: Any) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ reading
+    @contextmanager
+    def _reading(self) -> Iterator[sqlite3.Connection]:
+        """A read-only connection in one read transaction (a consistent snapshot)."""
+        db = sqlite3.connect(self._read_uri, uri=True, isolation_level=None, timeout=30, check_same_thread=False)
+        try:
+            db.execute("BEGIN")
+            yield db
+        finally:
+            db.close()
+
+    @staticmethod
+    def _run_info(row: tuple[Any, ...]) -> RunInfo:
+        return RunInfo(*row)
+
+    _RUN_COLUMNS = "id, name, source, started, finished, status, last_t, last_step"
+
+    def runs(self) -> list[RunInfo]:
+        with self._reading() as db:
+            return [self._run_info(row) for row in db.execute(f"SELECT {self._RUN_COLUMNS} FROM runs ORDER BY id")]
+
+    def latest_run(self) -> RunInfo | None:
+        with self._reading() as db:
+            row = db.execute(f"SELECT {self._RUN_COLUMNS} FROM runs ORDER BY id DESC LIMIT 1").fetchone()
+        return None if row is None else self._run_info(row)
+
+    def run_info(self, run_id: int) -> RunInfo | None:
+        with self._reading() as db:
+            row = db.execute(f"SELECT {self._RUN_COLUMNS} FROM runs WHERE id = ?", (run_id,)).fetchone()
+        return None if row is None else self._run_info(row)
+
+    def run(self, run_id: int) -> RunSummary | None:
+        """The run's summary, or None if there is no such run."""
+        with self._reading() as db:
+            row = db.execute(f"SELECT {self._RUN_COLUMNS} FROM runs WHERE id = ?", (run_id,)).fetchone()
+            if row is None:
+                return None
+            counts = dict(db.execute("SELECT type, COUNT(*) FROM events WHERE run_id = ? GROUP BY type ORDER BY type",
+                                     (run_id,)).fetchall())
+            first_seq, last_seq = db.execute("SELECT MIN(seq), MAX(seq) FROM events WHERE run_id = ?",
+                                             (run_id,)).fetchone()
+            commands = db.execute("SELECT COUNT(*) FROM commands WHERE run_id = ?", (run_id,)).fetchone()[0]
+            checkpoints = db.execute("SELECT COUNT(*) FROM checkpoints WHERE run_id = ?", (run_id,)).fetchone()[0]
+            samples, first_t, last_t = db.execute("SELECT COUNT(*), MIN(t), MAX(t) FROM samples WHERE run_id = ?",
+                                                  (run_id,)).fetchone()
+        return RunSummary(self._run_info(row), counts, sum(counts.values()), first_seq, last_seq, commands,
+                          checkpoints, samples, first_t, last_t)
+
+    def run_scenario(self, run_id: int) -> dict[str, Any] | None:
+        """The scenario the run was started with, or None if there is no such run."""
+        with self._reading() as db:
+            row = db.execute("SELECT scenario FROM runs WHERE id = ?", (run_id,)).fetchone()
+        return None if row is None else json.loads(row[0])
+
+    def last_checkpoint(self, run_id: int) -> tuple[float, int, bytes] | None:
+        """(t, step, bytes) of the run's newest checkpoint, or None."""
+        with self._reading() as db:
+            row = db.execute("SELECT t, step, blob FROM checkpoints WHERE run_id = ? ORDER BY id DESC LIMIT 1",
+                             (run_id,)).fetchone()
+        return None if row is None else (float(row[0]), int(row[1]), bytes(row[2]))
+
+    def max_event_seq(self) -> int:
+        """The largest event seq stored in any run (0 if none): the service's log continues after it."""
+        with self._reading() as db:
+            return int(db.execute("SELECT COALESCE(MAX(seq), 0) FROM events").fetchone()[0])
+
+    def events(self, run_id: int, since: int = 0, type: str | None = None,
+               limit: int = 100) -> tuple[list[dict[str, Any]], int]:
+        """Events of the run with seq > since (of one type if given), oldest first, and the next
+        ``since``: the last seq returned, or the run's last seq once nothing more matches."""
+        where, args = "run_id = ? AND seq > ?", [run_id, since]
+        if type is not None:
+            where, args = where + " AND type = ?", args + [type]
+        with self._reading() as db:
+            rows = db.execute(f"SELECT seq, type, t, step, data FROM events WHERE {where} ORDER BY seq LIMIT ?",
+                              (*args, limit)).fetchall()
+            last = db.execute("SELECT MAX(seq) FROM events WHERE run_id = ?", (run_id,)).fetchone()[0]
+        events = [{"seq": seq, "type": kind, "t": t, "step": step, **json.loads(data)}
+                  for seq, kind, t, step, data in rows]
+        if len(rows) >= limit:
+            return events, rows[-1][0]
+        return events, max(since, last or 0)
+
+    def commands(self, run_id: int, since: int = 0, limit: int = 100) -> tuple[list[CommandRecord], int]:
+        """The run's audit trail after command id ``since``, oldest first, and the next ``since``."""
+        with self._reading() as db:
+            rows = db.execute("SELECT id, run_id, seq_hint, wall_time, t, step, name, source, client, params, ok, "
+                              "message FROM commands WHERE run_id = ? AND id > ? ORDER BY id LIMIT ?",
+                              (run_id, since, limit)).fetchall()
+        records = [CommandRecord(*row[:9], json.loads(row[9]), bool(row[10]), row[11]) for row in rows]
+        return records, (records[-1].id if records else since)
+
+    def iter_samples(self, run_id: int, t_from: float | None = None, t_to: float | None = None,
+                     callsign: str | None = None, page: int = 32) -> Iterator[dict[str, np.ndarray]]:
+        """The run's samples in [t_from, t_to], oldest first, one dict of columns per sample time
+        (``t`` and ``step`` repeated per row), read ``page`` samples per short read transaction."""
+        # the bounds are widened by a relative 1e-9: the "3 s" sample may sit at t = 2.9999999999996
+        lower = -math.inf if t_from is None else float(t_from) - TIME_TOLERANCE * max(1.0, abs(float(t_from)))
+        upper = math.inf if t_to is None else float(t_to) + TIME_TOLERANCE * max(1.0, abs(float(t_to)))
+        last_t, last_id = lower, -1
+        columns = ", ".join(SAMPLE_FIELDS)
+        while True:
+            with self._reading() as db:
+                rows = db.execute(f"SELECT id, t, step, n, {columns} FROM samples WHERE run_id = ? AND t <= ? "
+                                  f"AND (t > ? OR (t = ? AND id > ?)) ORDER BY t, id LIMIT ?",
+                                  (run_id, upper, last_t, last_t, last_id, page)).fetchall()
+            for row in rows:
+                yield self._decode_sample(row, callsign)
+            if len(rows) < page:
+                return
+            last_id, last_t = rows[-1][0], rows[-1][1]
+
+    @staticmethod
+    def _decode_sample(row: tuple[Any, ...], callsign: str | None) -> dict[str, np.ndarray]:
+        _, t, step, n = row[:4]
+        text = zlib.decompress(row[4]).decode("utf-8")
+        names = np.array(text.split("\n") if n else [], dtype=object)
+        if names.size != n:
+            raise StoreCorruptError(f"a sample's callsign column holds {names.size} names, its row says {n}")
+        sample = {"callsign": names, **{name: _unpack(blob, dtype, n)
+                                         for (name, dtype), blob in zip(SAMPLE_DTYPES.items(), row[5:])}}
+        if callsign is not None:
+            keep = np.flatnonzero(names == callsign)
+            sample = {name: values[keep] for name, values in sample.items()}
+        rows = sample["callsign"].size
+        return {"t": np.full(rows, float(t)), "step": np.full(rows, int(step), dtype=np.int64), **sample}
+
+    def trajectories(self, run_id: int, t_from: float | None = None, t_to: float | None = None,
+                     callsign: str | None = None) -> dict[str, np.ndarray]:
+        """Every sample row in [t_from, t_to] as columns (t, step, callsign, x, y, heading, speed,
+        priority, mode, status), oldest first."""
+        parts = list(self.iter_samples(run_id, t_from, t_to, callsign))
+        if not parts:
+            return {"t": np.zeros(0), "step": np.zeros(0, dtype=np.int64), "callsign": np.zeros(0, dtype=object),
+                    **{name: np.zeros(0, dtype=dtype) for name, dtype in SAMPLE_DTYPES.items()}}
+        return {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
+
+    def get_scenario(self, name: str) -> dict[str, Any] | None:
+        with self._reading() as db:
+            row = db.execute("SELECT scenario FROM scenarios WHERE name = ?", (name,)).fetchone()
+        return None if row is None else json.loads(row[0])
+
+    def scenarios(self) -> list[ScenarioRecord]:
+        with self._reading() as db:
+            return [ScenarioRecord(*row) for row in
+                    db.execute("SELECT name, source, created, updated FROM scenarios ORDER BY name")]
+
+
+class RunStore(RunReader):
+    """The run database at ``path`` (created if absent), read and written.  Thread-safe; one per file
+    and process."""
 
     def __init__(self, path: str | os.PathLike[str]):
         self.path = Path(path)
@@ -303,28 +497,22 @@ class RunStore:
         check_database_file(self.path)
         self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False, timeout=30)
         try:
-            problems = [row[0] for row in self._db.execute("PRAGMA quick_check")]
+            check_store_contents(self._db, self.path, created=True)
         except sqlite3.DatabaseError as error:
             self._db.close()
             raise StoreCorruptError(f"run store {self.path.name} cannot be read ({error}): refusing to open it") \
                 from None
-        if problems != ["ok"]:
+        except StoreError:
             self._db.close()
-            raise StoreCorruptError(f"run store {self.path.name} fails its integrity check "
-                                    f"({'; '.join(problems[:3])}): refusing to open it")
+            raise
         mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
         if mode != "wal":
             self._db.close()
             raise StoreError(f"run store {self.path.name}: the file system does not allow WAL (got {mode})")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.executescript(_SCHEMA)
-        version = self._db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
-        if version is None:
+        if self._db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone() is None:
             self._db.execute("INSERT INTO meta (key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
-        elif int(version[0]) != SCHEMA_VERSION:
-            self._db.close()
-            raise StoreError(f"run store {self.path.name} has schema {version[0]}, this version reads "
-                             f"{SCHEMA_VERSION}")
         self._next_run_id = 1 + self._db.execute("SELECT COALESCE(MAX(id), 0) FROM runs").fetchone()[0]
         self._next_command_id = 1 + self._db.execute("SELECT COALESCE(MAX(id), 0) FROM commands").fetchone()[0]
 
@@ -505,154 +693,6 @@ class RunStore:
             if db.in_transaction:
                 db.execute("ROLLBACK")
             self._pending_error = StoreError(f"run store transaction of {len(statements)} writes failed: {error}")
-
-    # ------------------------------------------------------------------ reading
-    @contextmanager
-    def _reading(self) -> Iterator[sqlite3.Connection]:
-        """A read-only connection in one read transaction (a consistent snapshot)."""
-        db = sqlite3.connect(self._read_uri, uri=True, isolation_level=None, timeout=30, check_same_thread=False)
-        try:
-            db.execute("BEGIN")
-            yield db
-        finally:
-            db.close()
-
-    @staticmethod
-    def _run_info(row: tuple[Any, ...]) -> RunInfo:
-        return RunInfo(*row)
-
-    _RUN_COLUMNS = "id, name, source, started, finished, status, last_t, last_step"
-
-    def runs(self) -> list[RunInfo]:
-        with self._reading() as db:
-            return [self._run_info(row) for row in db.execute(f"SELECT {self._RUN_COLUMNS} FROM runs ORDER BY id")]
-
-    def latest_run(self) -> RunInfo | None:
-        with self._reading() as db:
-            row = db.execute(f"SELECT {self._RUN_COLUMNS} FROM runs ORDER BY id DESC LIMIT 1").fetchone()
-        return None if row is None else self._run_info(row)
-
-    def run_info(self, run_id: int) -> RunInfo | None:
-        with self._reading() as db:
-            row = db.execute(f"SELECT {self._RUN_COLUMNS} FROM runs WHERE id = ?", (run_id,)).fetchone()
-        return None if row is None else self._run_info(row)
-
-    def run(self, run_id: int) -> RunSummary | None:
-        """The run's summary, or None if there is no such run."""
-        with self._reading() as db:
-            row = db.execute(f"SELECT {self._RUN_COLUMNS} FROM runs WHERE id = ?", (run_id,)).fetchone()
-            if row is None:
-                return None
-            counts = dict(db.execute("SELECT type, COUNT(*) FROM events WHERE run_id = ? GROUP BY type ORDER BY type",
-                                     (run_id,)).fetchall())
-            first_seq, last_seq = db.execute("SELECT MIN(seq), MAX(seq) FROM events WHERE run_id = ?",
-                                             (run_id,)).fetchone()
-            commands = db.execute("SELECT COUNT(*) FROM commands WHERE run_id = ?", (run_id,)).fetchone()[0]
-            checkpoints = db.execute("SELECT COUNT(*) FROM checkpoints WHERE run_id = ?", (run_id,)).fetchone()[0]
-            samples, first_t, last_t = db.execute("SELECT COUNT(*), MIN(t), MAX(t) FROM samples WHERE run_id = ?",
-                                                  (run_id,)).fetchone()
-        return RunSummary(self._run_info(row), counts, sum(counts.values()), first_seq, last_seq, commands,
-                          checkpoints, samples, first_t, last_t)
-
-    def run_scenario(self, run_id: int) -> dict[str, Any] | None:
-        """The scenario the run was started with, or None if there is no such run."""
-        with self._reading() as db:
-            row = db.execute("SELECT scenario FROM runs WHERE id = ?", (run_id,)).fetchone()
-        return None if row is None else json.loads(row[0])
-
-    def last_checkpoint(self, run_id: int) -> tuple[float, int, bytes] | None:
-        """(t, step, bytes) of the run's newest checkpoint, or None."""
-        with self._reading() as db:
-            row = db.execute("SELECT t, step, blob FROM checkpoints WHERE run_id = ? ORDER BY id DESC LIMIT 1",
-                             (run_id,)).fetchone()
-        return None if row is None else (float(row[0]), int(row[1]), bytes(row[2]))
-
-    def max_event_seq(self) -> int:
-        """The largest event seq stored in any run (0 if none): the service's log continues after it."""
-        with self._reading() as db:
-            return int(db.execute("SELECT COALESCE(MAX(seq), 0) FROM events").fetchone()[0])
-
-    def events(self, run_id: int, since: int = 0, type: str | None = None,
-               limit: int = 100) -> tuple[list[dict[str, Any]], int]:
-        """Events of the run with seq > since (of one type if given), oldest first, and the next
-        ``since``: the last seq returned, or the run's last seq once nothing more matches."""
-        where, args = "run_id = ? AND seq > ?", [run_id, since]
-        if type is not None:
-            where, args = where + " AND type = ?", args + [type]
-        with self._reading() as db:
-            rows = db.execute(f"SELECT seq, type, t, step, data FROM events WHERE {where} ORDER BY seq LIMIT ?",
-                              (*args, limit)).fetchall()
-            last = db.execute("SELECT MAX(seq) FROM events WHERE run_id = ?", (run_id,)).fetchone()[0]
-        events = [{"seq": seq, "type": kind, "t": t, "step": step, **json.loads(data)}
-                  for seq, kind, t, step, data in rows]
-        if len(rows) >= limit:
-            return events, rows[-1][0]
-        return events, max(since, last or 0)
-
-    def commands(self, run_id: int, since: int = 0, limit: int = 100) -> tuple[list[CommandRecord], int]:
-        """The run's audit trail after command id ``since``, oldest first, and the next ``since``."""
-        with self._reading() as db:
-            rows = db.execute("SELECT id, run_id, seq_hint, wall_time, t, step, name, source, client, params, ok, "
-                              "message FROM commands WHERE run_id = ? AND id > ? ORDER BY id LIMIT ?",
-                              (run_id, since, limit)).fetchall()
-        records = [CommandRecord(*row[:9], json.loads(row[9]), bool(row[10]), row[11]) for row in rows]
-        return records, (records[-1].id if records else since)
-
-    def iter_samples(self, run_id: int, t_from: float | None = None, t_to: float | None = None,
-                     callsign: str | None = None, page: int = 32) -> Iterator[dict[str, np.ndarray]]:
-        """The run's samples in [t_from, t_to], oldest first, one dict of columns per sample time
-        (``t`` and ``step`` repeated per row), read ``page`` samples per short read transaction."""
-        # the bounds are widened by a relative 1e-9: the "3 s" sample may sit at t = 2.9999999999996
-        lower = -math.inf if t_from is None else float(t_from) - TIME_TOLERANCE * max(1.0, abs(float(t_from)))
-        upper = math.inf if t_to is None else float(t_to) + TIME_TOLERANCE * max(1.0, abs(float(t_to)))
-        last_t, last_id = lower, -1
-        columns = ", ".join(SAMPLE_FIELDS)
-        while True:
-            with self._reading() as db:
-                rows = db.execute(f"SELECT id, t, step, n, {columns} FROM samples WHERE run_id = ? AND t <= ? "
-                                  f"AND (t > ? OR (t = ? AND id > ?)) ORDER BY t, id LIMIT ?",
-                                  (run_id, upper, last_t, last_t, last_id, page)).fetchall()
-            for row in rows:
-                yield self._decode_sample(row, callsign)
-            if len(rows) < page:
-                return
-            last_id, last_t = rows[-1][0], rows[-1][1]
-
-    @staticmethod
-    def _decode_sample(row: tuple[Any, ...], callsign: str | None) -> dict[str, np.ndarray]:
-        _, t, step, n = row[:4]
-        text = zlib.decompress(row[4]).decode("utf-8")
-        names = np.array(text.split("\n") if n else [], dtype=object)
-        if names.size != n:
-            raise StoreCorruptError(f"a sample's callsign column holds {names.size} names, its row says {n}")
-        sample = {"callsign": names, **{name: _unpack(blob, dtype, n)
-                                         for (name, dtype), blob in zip(SAMPLE_DTYPES.items(), row[5:])}}
-        if callsign is not None:
-            keep = np.flatnonzero(names == callsign)
-            sample = {name: values[keep] for name, values in sample.items()}
-        rows = sample["callsign"].size
-        return {"t": np.full(rows, float(t)), "step": np.full(rows, int(step), dtype=np.int64), **sample}
-
-    def trajectories(self, run_id: int, t_from: float | None = None, t_to: float | None = None,
-                     callsign: str | None = None) -> dict[str, np.ndarray]:
-        """Every sample row in [t_from, t_to] as columns (t, step, callsign, x, y, heading, speed,
-        priority, mode, status), oldest first."""
-        parts = list(self.iter_samples(run_id, t_from, t_to, callsign))
-        if not parts:
-            return {"t": np.zeros(0), "step": np.zeros(0, dtype=np.int64), "callsign": np.zeros(0, dtype=object),
-                    **{name: np.zeros(0, dtype=dtype) for name, dtype in SAMPLE_DTYPES.items()}}
-        return {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
-
-    def get_scenario(self, name: str) -> dict[str, Any] | None:
-        with self._reading() as db:
-            row = db.execute("SELECT scenario FROM scenarios WHERE name = ?", (name,)).fetchone()
-        return None if row is None else json.loads(row[0])
-
-    def scenarios(self) -> list[ScenarioRecord]:
-        with self._reading() as db:
-            return [ScenarioRecord(*row) for row in
-                    db.execute("SELECT name, source, created, updated FROM scenarios ORDER BY name")]
-
 
 SAMPLE_INTERVAL = 1.0          # s of sim time between trajectory samples
 CHECKPOINT_INTERVAL = 10.0     # s of sim time between checkpoints

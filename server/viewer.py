@@ -25,6 +25,13 @@ are built per client (viser's client-scoped GUI, nested in the shared folders), 
 client types the token into its own "Operator token" field, and every such command checks the
 client's authorisation again on the server (a hidden control is only a hint).  Read-only clients
 still see the scene, the metrics and the selected aircraft's detail.
+
+Read-only mode (``read_only=True``, used by the replay of a recorded run, :mod:`server.replay`):
+no control that changes anything is built for anyone (no operator token field, no Phi heat map:
+there is no world to ask), :meth:`ViserViewer.may_operate` is always False and the command methods
+refuse.  The source then only needs ``version``, ``snapshot()`` and ``aircraft_detail()``.  A
+subclass adds its own panel through :meth:`ViserViewer._build_source_panel` and its own status
+lines through :meth:`ViserViewer._status_text` / :meth:`ViserViewer._metrics_text`.
 """
 
 from __future__ import annotations
@@ -101,12 +108,15 @@ class ViserViewer:
 
     MESH_LIMIT = 2000          # above this many aircraft: point cloud, no trails, lower rate
     TRAIL_SAMPLES = 20
+    PANEL_TITLE = "Simulation"  # the first folder of the panel
 
     def __init__(self, service: Any, host: str = "127.0.0.1", port: int = 8080, *, rate_hz: float = 20.0,
                  degraded_rate_hz: float = 5.0, panel_hz: float = 2.0, field_hz: float = 1.0,
-                 field_size: int = 96, label: str = "NF-ATC viewer", token: str | None = None):
+                 field_size: int = 96, label: str = "NF-ATC viewer", token: str | None = None,
+                 read_only: bool = False):
         self.service = service
         self.token = token                      # None: every client may operate
+        self.read_only = bool(read_only)        # True: nobody may operate (a replay: there is no world)
         self.host = host
         self.requested_port = port
         self.rate_hz = float(rate_hz)
@@ -306,6 +316,15 @@ class ViserViewer:
             self._dirty = True
         self._wake.set()
 
+    def reset_trails(self) -> None:
+        """Forget the trail history (the clock jumped: a seek in a replay), so no trail joins the
+        positions before and after the jump."""
+        with self._push_lock:
+            self._trail_hist = self._trail_valid = self._trail_cs = None
+            self._trail_last_t = -math.inf
+            if self._trails is not None:
+                self._trails.visible = False
+
     # ------------------------------------------------------------------ scene parts
     def _update_static(self, snap) -> None:
         R = float(snap.sector_radius)
@@ -477,6 +496,7 @@ class ViserViewer:
     def _update_targets(self, snap) -> None:
         rows = self._rows[0]
         flying = np.isin(np.asarray(snap.mode, dtype=object)[rows], ("normal", "emergency"))
+        flying &= np.isfinite(np.asarray(snap.target, dtype=np.float64)[rows]).all(axis=1)   # unknown fix: none
         rows = rows[flying]
         target = np.asarray(snap.target, dtype=np.float64)[rows]
         priority = np.asarray(snap.priority)[rows]
@@ -696,7 +716,12 @@ class ViserViewer:
         self._guarded(event, "select", pick)
 
     # ------------------------------------------------------------------ commands (through the service)
+    def _refuse_if_read_only(self, what: str) -> None:
+        if self.read_only:
+            raise ValueError(f"{what}: this view is read-only (a recorded run is replayed; nothing can change)")
+
     def set_priority(self, priority: int, callsign: str | None = None) -> dict:
+        self._refuse_if_read_only("set class")
         callsign = callsign or self.selected
         if callsign is None:
             raise ValueError("no aircraft selected")
@@ -706,6 +731,7 @@ class ViserViewer:
         return result
 
     def declare_emergency(self, callsign: str | None = None) -> dict:
+        self._refuse_if_read_only("emergency")
         callsign = callsign or self.selected
         if callsign is None:
             raise ValueError("no aircraft selected")
@@ -750,14 +776,15 @@ class ViserViewer:
         except TypeError:
             gui.configure_theme(dark_mode=True)
         g = self._gui
-        shared_controls = self.token is None
+        shared_controls = self.token is None and not self.read_only
         with self._lock:                        # a restarted viewer: the old clients are gone
             self._client_controls.clear()
             self._operators.clear()
-        with gui.add_folder("Simulation") as folder:
+        with gui.add_folder(self.PANEL_TITLE) as folder:
             self._folders["simulation"] = folder
             g["status"] = gui.add_markdown("…")
             g["metrics"] = gui.add_markdown("")
+            self._build_source_panel(gui, g)
             if shared_controls:
                 self._add_simulation_controls(gui, g)
         with gui.add_folder("Selected aircraft") as folder:
@@ -767,8 +794,10 @@ class ViserViewer:
             g["selected"] = gui.add_markdown("Click an aircraft or pick its callsign.")
             if shared_controls:
                 self._add_aircraft_controls(gui, g)
-            g["field_on"] = gui.add_checkbox("Phi heat map", False, hint="the selected aircraft's field (paper Fig. 4)")
-            g["field"] = gui.add_markdown("")
+            if not self.read_only:              # the field needs a world to evaluate
+                g["field_on"] = gui.add_checkbox("Phi heat map", False,
+                                                 hint="the selected aircraft's field (paper Fig. 4)")
+                g["field"] = gui.add_markdown("")
         g["message"] = gui.add_markdown("")
         with gui.add_folder("Legend", expand_by_default=True):
             gui.add_html(legend_html())
@@ -779,12 +808,17 @@ class ViserViewer:
             e, "select", lambda: self.select(e.target.value)))
         g["callsign_text"].on_update(lambda e: e.client is not None and self._guarded(
             e, "select", lambda: self._find(e.target.value)))
-        g["field_on"].on_update(lambda e: self._toggle_field(bool(e.target.value)))
+        if "field_on" in g:
+            g["field_on"].on_update(lambda e: self._toggle_field(bool(e.target.value)))
         if shared_controls:
             self._wire_controls(g, may_operate=lambda: True)
-        else:
+        elif not self.read_only:
             self.server.on_client_connect(self._add_operator_controls)
             self.server.on_client_disconnect(self._drop_operator_controls)
+
+    def _build_source_panel(self, gui: Any, into: dict[str, Any]) -> None:
+        """Extra controls and lines under the status lines of the first folder (none here; the
+        replay adds its playback controls)."""
 
     # ------------------------------------------------------------------ controls that change the world
     def _scenario_choices(self) -> tuple[list[str], str]:
@@ -878,7 +912,10 @@ class ViserViewer:
             self._operators.discard(client_id)
 
     def may_operate(self, client_id: int | None) -> bool:
-        """Whether this client may change the world from the viewer (always, without a token)."""
+        """Whether this client may change the world from the viewer (always, without a token;
+        never in read-only mode)."""
+        if self.read_only:
+            return False
         if self.token is None:
             return True
         with self._lock:
@@ -910,6 +947,7 @@ class ViserViewer:
         return ([shared] if shared is not None else []) + handles
 
     def _toggle_field(self, on: bool) -> None:
+        on = on and not self.read_only
         with self._lock:
             self.field_on = on
             self._last_field = 0.0
@@ -935,11 +973,13 @@ class ViserViewer:
         self.select(str(detail.get("callsign", text)))
 
     def _load(self, name: str) -> None:
+        self._refuse_if_read_only("load")
         self.service.load(name)
         self.select(None)
         self.request_redraw()
 
     def _clock(self, what: str) -> None:
+        self._refuse_if_read_only(what.lower())
         action = {"Play": self.service.play, "Pause": self.service.pause,
                   "Step": lambda: self.service.step(1), "Reset": self.service.reset}[what]
         action()
@@ -957,20 +997,11 @@ class ViserViewer:
         if self.server is None:
             return
         snap = getattr(self, "_snap", None) or self.service.snapshot()
-        metrics = dict(getattr(snap, "metrics", {}) or {})
         speed = _sim_speed(snap)
         speed_text = "max" if speed is None else f"{speed:g}×"
-        state = "running" if snap.running else "paused"
-        status = f"**t = {_fmt(snap.time, 5)} s** · {state} · speed {speed_text} · {snap.scenario}"
-        if getattr(snap, "error", None):
-            status += f"\n\n⚠ **{snap.error}**"
-        self._set_panel("status", status)
-        unit = getattr(snap, "length_unit", "")
+        self._set_panel("status", self._status_text(snap))
         n = len(snap.callsign)
-        self._set_panel("metrics", " · ".join([
-            f"LoS: **{metrics.get('los_controlled', '–')}**",
-            f"min clearance: **{_fmt(metrics.get('min_clearance'), 3, unit)}**",
-            f"arrivals: **{metrics.get('arrivals', '–')}**", f"entities: {n}"]))
+        self._set_panel("metrics", self._metrics_text(snap))
         # the speed dropdown follows the service (without calling set_speed back)
         choice = "max" if speed_text == "max" else next((c for c in SPEED_CHOICES if c != "max" and
                                                           abs(float(c) - float(speed)) < 1e-9), None)
@@ -996,6 +1027,25 @@ class ViserViewer:
         self._set_panel("perf", f"{self.mode or '–'} · push {self.push_rate_hz:.1f} Hz · "
                                 f"last {self.last_push_ms:.2f} ms · mean {self.mean_push_ms:.2f} ms · "
                                 f"clients {len(self.server.get_clients())}")
+
+    def _status_text(self, snap: Any) -> str:
+        """The panel's first line: sim time, clock state, speed, scenario (and an error)."""
+        speed = _sim_speed(snap)
+        speed_text = "max" if speed is None else f"{speed:g}×"
+        state = "running" if snap.running else "paused"
+        status = f"**t = {_fmt(snap.time, 5)} s** · {state} · speed {speed_text} · {snap.scenario}"
+        if getattr(snap, "error", None):
+            status += f"\n\n⚠ **{snap.error}**"
+        return status
+
+    def _metrics_text(self, snap: Any) -> str:
+        """The panel's second line: the run metrics of the snapshot."""
+        metrics = dict(getattr(snap, "metrics", {}) or {})
+        unit = getattr(snap, "length_unit", "")
+        return " · ".join([
+            f"LoS: **{metrics.get('los_controlled', '–')}**",
+            f"min clearance: **{_fmt(metrics.get('min_clearance'), 3, unit)}**",
+            f"arrivals: **{metrics.get('arrivals', '–')}**", f"entities: {len(snap.callsign)}"])
 
     def _selected_text(self) -> str:
         callsign = self.selected

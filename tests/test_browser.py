@@ -473,3 +473,95 @@ def test_viewer_controls_need_the_token(guarded, page):
         assert other.get_by_role("button", name="Declare emergency").count() == 0
     finally:
         other.close()
+
+
+# ---------------------------------------------------------------------------- recorded runs
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A recording service (its own run store) with one run of stream_crossing: 3 s, A5 moved to
+    class 3 through the API, 5 s more; served by a real uvicorn under the loopback policy."""
+    from nav_core.scenario import load_scenario
+    from server.api import create_app
+    from server.run_store import RunStore
+    from server.security import build_policy
+    from server.service import SimulationService
+
+    store = RunStore(tmp_path_factory.mktemp("recorded") / "runs.sqlite")
+    service = SimulationService(load_scenario("stream_crossing"), speed=1.0, paused=True, store=store, fresh=True)
+    service.start_runner()
+    port = free_port()
+    serving = serve_in_thread(create_app(service, policy=build_policy(host="127.0.0.1", port=port)), port)
+    http = serving[2]
+    assert http.post("/api/simulation/step", json={"count": 300}).status_code == 200
+    assert http.patch("/api/aircraft/A5", json={"priority": 3}).status_code == 200
+    assert http.post("/api/simulation/step", json={"count": 500}).status_code == 200
+    store.flush()
+    yield {"service": service, "base": f"http://127.0.0.1:{port}", "http": http, "run_id": service.run_id}
+    stop_serving(*serving)
+    service.close()
+
+
+def canvas_pixels(page) -> np.ndarray:
+    return image_of(page.locator("#run-canvas").screenshot())
+
+
+def pixels_of_class(pixels: np.ndarray, cls: int, tolerance: int = 24) -> int:
+    """Pixels within ``tolerance`` (per channel) of the exact colour of class ``cls`` (a 2D canvas
+    draws the palette exactly; only anti-aliased edges blend)."""
+    from server.viewer_scene import CLASS_COLORS
+
+    return int((np.abs(pixels - np.array(CLASS_COLORS[cls])).max(axis=2) <= tolerance).sum())
+
+
+def test_console_opens_a_recorded_run(recorded, page, artefacts):
+    run_id, http = recorded["run_id"], recorded["http"]
+    page.goto(recorded["base"] + "/")
+    page.wait_for_selector('tr[data-callsign="A5"]', timeout=15000)
+    page.click("#btn-runs")
+    assert page.locator("#live-view").is_hidden() and page.locator("#btn-runs").inner_text() == "Live"
+    row = page.locator(f'#runs-body tr[data-run-id="{run_id}"]')
+    row.wait_for(timeout=10000)
+    assert "stream_crossing" in row.inner_text() and "live" in row.inner_text()
+    row.click()
+    # the audit trail: who changed which priority when
+    change = page.locator('#run-commands-body tr[data-name="patch_aircraft"][data-callsign="A5"]')
+    change.wait_for(timeout=10000)
+    text = change.inner_text()
+    assert "class → 3" in text and "api" in text and "ok" in text and "3.0 s" in text, text
+    # the events of the run, the summary and the export links
+    page.wait_for_selector('#run-events li[data-type="priority_change"]', timeout=10000)
+    assert "A5" in page.locator('#run-events li[data-type="priority_change"]').first.inner_text()
+    assert page.locator('#run-summary dd[data-field="samples"]').inner_text() == "9"
+    href = page.locator('#run-downloads a[data-what="commands"][data-format="csv"]').get_attribute("href")
+    export = http.get(href)
+    assert export.status_code == 200 and "patch_aircraft" in export.text
+    assert page.locator('#run-downloads a[data-what="trajectories"][data-format="parquet"]').count() == 1
+    # the playback canvas draws the five aircraft of the first sample in their class colours
+    page.wait_for_function("document.querySelector('#run-canvas').dataset.aircraft === '5'", timeout=10000)
+    pixels = canvas_pixels(page)
+    (artefacts / "run-playback-start.png").write_bytes(page.locator("#run-canvas").screenshot())
+    assert pixels_of_class(pixels, 1) > 40 and pixels_of_class(pixels, 2) > 10 and pixels_of_class(pixels, 3) == 0
+    # seeking past the change: A5 is drawn in class 3's colour, between two samples
+    page.evaluate("""() => {
+        const seek = document.querySelector('#run-seek');
+        seek.value = '6.5';
+        seek.dispatchEvent(new Event('input'));
+    }""")
+    page.wait_for_function("Math.abs(Number(document.querySelector('#run-canvas').dataset.t) - 6.5) < 0.01 "
+                           "&& document.querySelector('#run-canvas').dataset.aircraft === '5'", timeout=10000)
+    pixels = canvas_pixels(page)
+    (artefacts / "run-playback-seek.png").write_bytes(page.locator("#run-canvas").screenshot())
+    assert pixels_of_class(pixels, 3) > 10 and pixels_of_class(pixels, 2) == 0
+    assert "6.5 s" in page.locator("#run-time").inner_text()
+    # play runs the clock until the end of the run
+    page.select_option("#run-speed", "5")
+    page.click("#run-play")
+    page.wait_for_function("Number(document.querySelector('#run-canvas').dataset.t) > 7.5", timeout=10000)
+    page.wait_for_function("document.querySelector('#run-play').textContent.includes('Play')", timeout=10000)
+    page.screenshot(path=str(artefacts / "console-runs.png"))
+    assert page.locator("#error-banner").is_hidden()
+    # back to the live view, which kept working
+    page.click("#btn-runs")
+    assert page.locator("#runs-view").is_hidden()
+    page.wait_for_selector('tr[data-callsign="A5"] td.cls', timeout=10000)
+    assert page.locator('tr[data-callsign="A5"] td.cls').inner_text().strip() == "3"

@@ -10,6 +10,12 @@
  * from the page (<meta name="nfatc-token">, rendered by a server bound to loopback only) or from the
  * operator, who types it into the "Operator token" box; it is kept in sessionStorage (this tab only).
  * Reads never need it.  A 401 says so in the banner and opens the token box.
+ *
+ * Recorded runs ("Runs" button): the list of GET /api/runs; opening one shows its summary, its
+ * audit trail (/commands: who changed what, when), its events, export links (CSV / Parquet) and a
+ * 2D playback on a <canvas>, fed from /trajectories in windows of sim time (a window is fetched
+ * ahead of the playhead, frames well behind it are dropped) and interpolated between the 1 Hz
+ * samples.  The live view keeps polling underneath.
  */
 "use strict";
 
@@ -567,6 +573,555 @@ async function setupViewer() {
   link.hidden = false;
 }
 
+// ------------------------------------------------------------------ recorded runs
+const RUN_WINDOW_S = 30;          // sim seconds of samples per /trajectories request
+const RUN_ROWS_PER_FETCH = 50000; // rows per request at most (whole samples; fewer seconds for big runs)
+const RUN_PREFETCH_S = 12;        // fetch the next window when the playhead is this close to the loaded end
+const RUN_KEEP_BEHIND_S = 10;     // frames kept behind the playhead
+const RUN_PAGE = 500;             // events / commands per request
+const MAX_COMMANDS = 5000;        // audit-trail rows shown
+const SAME_T = 1e-6;
+
+const runs = { open: false, list: [], current: null, playback: null, events: [], eventsSince: 0, token: 0 };
+
+function classColors() {
+  const style = getComputedStyle(document.documentElement);
+  return [0, 1, 2, 3, 4, 5].map((c) => style.getPropertyValue(`--c${c}`).trim() || "#999");
+}
+
+/** A wall-clock time (s since the epoch): in full, or short (date and minutes / time of day only). */
+function fmtWall(seconds, style = "full") {
+  if (seconds === null || seconds === undefined) return "–";
+  const d = new Date(Number(seconds) * 1000);
+  if (Number.isNaN(d.getTime())) return "–";
+  if (style === "short") return d.toLocaleString(undefined, { dateStyle: "short", timeStyle: "short" });
+  if (style === "time") return d.toLocaleTimeString();
+  return d.toLocaleString();
+}
+
+function showRunsView(open) {
+  runs.open = open;
+  $("live-view").hidden = open;
+  $("runs-view").hidden = !open;
+  const button = $("btn-runs");
+  button.setAttribute("aria-pressed", String(open));
+  button.textContent = open ? "Live" : "Runs";
+  button.title = open ? "back to the live simulation" : "recorded runs: summary, audit trail, events, exports and a 2D playback";
+  if (open) loadRuns();
+  else stopPlayback();
+}
+
+async function loadRuns() {
+  let data;
+  try {
+    data = await api("GET", "/api/runs");
+  } catch (err) {
+    showError(err.message);
+    return;
+  }
+  runs.list = asList(data, "runs").slice().sort((a, b) => b.id - a.id);
+  const body = $("runs-body");
+  body.replaceChildren(...runs.list.map((r) => {
+    const tr = document.createElement("tr");
+    tr.dataset.runId = String(r.id);
+    tr.setAttribute("data-testid", "run-row");
+    for (const [text, cls] of [[String(r.id), "num"], [r.name, "name"], [r.status, `status-${r.status}`],
+                               [fmtWall(r.started, "short"), ""], [fmtTime(r.last_t), "num"]]) {
+      const td = document.createElement("td");
+      td.textContent = text;
+      if (cls) td.className = cls;
+      tr.appendChild(td);
+    }
+    tr.classList.toggle("open", runs.current !== null && runs.current.id === r.id);
+    tr.addEventListener("click", () => openRun(r.id));
+    return tr;
+  }));
+  $("runs-count").textContent = `${runs.list.length} run${runs.list.length === 1 ? "" : "s"}`;
+  $("runs-note").textContent = runs.list.length ? ""
+    : "No recorded runs (the service records unless started with --no-record).";
+}
+
+async function openRun(id) {
+  stopPlayback();
+  const token = ++runs.token;                  // a later click wins over a slow earlier one
+  let summary, scenario;
+  try {
+    [summary, scenario] = await Promise.all([api("GET", `/api/runs/${id}`), api("GET", `/api/runs/${id}/scenario`)]);
+  } catch (err) {
+    showError(err.message);
+    return;
+  }
+  if (token !== runs.token) return;
+  runs.current = summary;
+  for (const tr of $("runs-body").children) tr.classList.toggle("open", tr.dataset.runId === String(id));
+  $("run-detail").hidden = false;
+  $("run-title").textContent = `Run ${summary.id} · ${summary.name}`;
+  const status = $("run-status");
+  status.textContent = summary.status;
+  status.className = `state ${summary.status === "live" ? "running" : "paused"}`;
+  renderRunSummary(summary);
+  renderDownloads(summary.id);
+  startPlayback(summary, scenario || {});
+  runs.events = [];
+  runs.eventsSince = 0;
+  $("run-events").replaceChildren();
+  await Promise.all([loadRunCommands(summary.id, token), loadRunEvents(summary.id, token)]);
+}
+
+function renderRunSummary(s) {
+  const counts = Object.entries(s.event_counts || {}).sort((a, b) => b[1] - a[1])
+    .map(([type, n]) => `${type.replace(/_/g, " ")} ${n}`).join(", ");
+  const rows = [
+    ["run", `${s.id} (${s.source})`], ["scenario", s.name], ["status", s.status],
+    ["started", fmtWall(s.started)], ["finished", fmtWall(s.finished)],
+    ["sim time", `${fmtTime(s.first_sample_t)} – ${fmtTime(s.last_sample_t)} (last record ${fmtTime(s.last_t)})`],
+    ["samples", String(s.samples)], ["events", `${s.events}${counts ? ` (${counts})` : ""}`],
+    ["commands", String(s.commands)], ["checkpoints", String(s.checkpoints)],
+  ];
+  $("run-summary").replaceChildren(...rows.flatMap(([k, v]) => {
+    const dt = document.createElement("dt");
+    dt.textContent = k;
+    const dd = document.createElement("dd");
+    dd.textContent = v;
+    dd.dataset.field = k;
+    return [dt, dd];
+  }));
+}
+
+function renderDownloads(id) {
+  const box = $("run-downloads");
+  const parts = [];
+  for (const what of ["trajectories", "events", "commands"]) {
+    const span = document.createElement("span");
+    const label = document.createElement("span");
+    label.className = "k";
+    label.textContent = `${what}: `;
+    span.appendChild(label);
+    for (const format of ["csv", "parquet"]) {
+      const a = document.createElement("a");
+      a.href = `/api/runs/${id}/export?what=${what}&format=${format}`;
+      a.setAttribute("download", `run-${id}-${what}.${format}`);
+      a.dataset.what = what;
+      a.dataset.format = format;
+      a.textContent = format.toUpperCase();
+      span.append(a, document.createTextNode(" "));
+    }
+    parts.push(span);
+  }
+  box.replaceChildren(...parts);
+}
+
+function commandChange(c) {
+  const p = c.params || {};
+  if (c.name === "patch_aircraft") {
+    const parts = [];
+    if (p.priority !== undefined) parts.push(`class → ${p.priority}`);
+    if (p.mode !== undefined) parts.push(`mode → ${p.mode}`);
+    if (p.target) parts.push(`target → (${fmt(p.target.x)}, ${fmt(p.target.y)})`);
+    if (p.speed !== undefined) parts.push(`speed → ${fmt(p.speed)}`);
+    return `${p.callsign ?? "?"}: ${parts.join(", ") || "no change"}`;
+  }
+  const keys = Object.keys(p);
+  return keys.length ? keys.map((k) => `${k}=${typeof p[k] === "object" ? JSON.stringify(p[k]) : p[k]}`).join(" ") : "";
+}
+
+async function loadRunCommands(id, token) {
+  const body = $("run-commands-body");
+  body.replaceChildren();
+  let since = 0;
+  let shown = 0;
+  for (;;) {
+    let page;
+    try {
+      page = await api("GET", `/api/runs/${id}/commands?since=${since}&limit=${RUN_PAGE}`);
+    } catch (err) {
+      showError(err.message);
+      return;
+    }
+    if (token !== runs.token) return;
+    const commands = asList(page, "commands");
+    for (const c of commands) {
+      const tr = document.createElement("tr");
+      tr.dataset.name = c.name;
+      tr.setAttribute("data-testid", "run-command");
+      if (c.params && c.params.callsign) tr.dataset.callsign = c.params.callsign;
+      if (!c.ok) tr.classList.add("refused");
+      if (c.name === "patch_aircraft" && c.params && c.params.priority !== undefined) tr.classList.add("priority");
+      const who = c.client ? `${c.source} (${c.client})` : c.source;
+      const result = c.ok ? "ok" : `refused: ${c.message ?? ""}`;
+      for (const [text, cls] of [[fmtTime(c.t), "num"], [fmtWall(c.wall_time, "time"), "wall"], [who, "who"],
+                                 [c.name.replace(/_/g, " "), "name"], [commandChange(c), "change"], [result, "result"]]) {
+        const td = document.createElement("td");
+        td.textContent = text;
+        if (cls) td.className = cls;
+        if (cls === "wall") td.title = fmtWall(c.wall_time);
+        tr.appendChild(td);
+      }
+      body.appendChild(tr);
+    }
+    shown += commands.length;
+    since = Number(page.next_since ?? since);
+    if (commands.length < RUN_PAGE || shown >= MAX_COMMANDS) break;
+  }
+  $("run-commands-count").textContent = shown ? `${shown} command${shown === 1 ? "" : "s"}` : "no commands";
+}
+
+async function loadRunEvents(id, token = runs.token) {
+  let page;
+  try {
+    page = await api("GET", `/api/runs/${id}/events?since=${runs.eventsSince}&limit=${RUN_PAGE}`);
+  } catch (err) {
+    showError(err.message);
+    return;
+  }
+  if (token !== runs.token) return;
+  const events = asList(page, "events");
+  runs.eventsSince = Number(page.next_since ?? runs.eventsSince);
+  runs.events.push(...events);
+  runs.events.sort((a, b) => (a.t ?? -Infinity) - (b.t ?? -Infinity) || a.seq - b.seq);
+  const list = $("run-events");
+  for (const e of events) list.appendChild(eventItem(e));
+  const total = runs.current ? runs.current.events : runs.events.length;
+  $("run-events-count").textContent = `${runs.events.length} of ${total}`;
+  $("run-events-more").hidden = events.length < RUN_PAGE;
+  if (runs.playback) drawPlayback(runs.playback);
+}
+
+function eventItem(e) {
+  const li = document.createElement("li");
+  const type = String(e.type ?? "event");
+  li.className = type === "loss_of_separation" ? "los" : type;
+  li.dataset.type = type;
+  li.dataset.seq = String(e.seq ?? "");
+  const t = document.createElement("span");
+  t.className = "t";
+  t.textContent = fmtTime(e.t);
+  const ty = document.createElement("span");
+  ty.className = "type";
+  ty.textContent = type.replace(/_/g, " ");
+  const tx = document.createElement("span");
+  tx.className = "text";
+  tx.textContent = eventText(e);
+  li.append(t, ty, tx);
+  return li;
+}
+
+// ---- 2D playback: frames (one per sample time) fetched in windows, drawn interpolated
+function framesOf(data) {
+  const frames = [];
+  const n = data.t.length;
+  let i = 0;
+  while (i < n) {
+    const t = data.t[i];
+    let j = i;
+    while (j < n && data.t[j] === t) j += 1;
+    const index = new Map();
+    const callsign = data.callsign.slice(i, j);
+    callsign.forEach((c, k) => index.set(c, k));
+    frames.push({
+      t, n: j - i, callsign, index, x: Float64Array.from(data.x.slice(i, j)), y: Float64Array.from(data.y.slice(i, j)),
+      heading: Float64Array.from(data.heading_rad.slice(i, j), (v) => (v === null ? 0 : v)),
+      priority: Int32Array.from(data.priority.slice(i, j)), mode: data.mode.slice(i, j), status: data.status.slice(i, j),
+    });
+    i = j;
+  }
+  return frames;
+}
+
+function startPlayback(summary, scenario) {
+  const radius = new Map();
+  for (const a of scenario.aircraft || []) radius.set(String(a.callsign), Number(a.radius));
+  const known = [...radius.values()].filter(Number.isFinite).sort((a, b) => a - b);
+  const start = Number(summary.first_sample_t);
+  const end = Number(summary.last_sample_t);
+  const pb = {
+    runId: summary.id, start, end, hasSamples: summary.samples > 0 && Number.isFinite(start),
+    sectorRadius: Number(scenario.sector_radius) || 1, radius,
+    defaultRadius: known.length ? known[Math.floor(known.length / 2)] : 0.01 * (Number(scenario.sector_radius) || 1),
+    lengthUnit: scenario.units === "atc" ? "nm" : "units",
+    frames: [], loadedTo: -Infinity, nextFrom: start, fetching: false, generation: 0,
+    playing: false, speed: Number($("run-speed").value) || 1, anchorT: start, anchorWall: performance.now(),
+    raf: 0, colors: classColors(), dragging: false,
+  };
+  runs.playback = pb;
+  const seek = $("run-seek");
+  seek.min = String(pb.hasSamples ? start : 0);
+  seek.max = String(pb.hasSamples ? end : 0);
+  seek.step = end - start > 1000 ? "1" : "0.1";
+  seek.value = String(pb.hasSamples ? start : 0);
+  seek.disabled = !pb.hasSamples;
+  $("run-play").disabled = !pb.hasSamples;
+  renderPlayButton(pb);
+  if (pb.hasSamples) ensureFrames(pb, start);
+  drawPlayback(pb);
+}
+
+function stopPlayback() {
+  const pb = runs.playback;
+  if (!pb) return;
+  pb.playing = false;
+  pb.generation += 1;
+  cancelAnimationFrame(pb.raf);
+  runs.playback = null;
+}
+
+function playhead(pb) {
+  if (!pb.playing) return pb.anchorT;
+  const now = performance.now();
+  if (!pb.frames.length) {                           // a window is on its way (after a seek): hold
+    pb.anchorWall = now;
+    return pb.anchorT;
+  }
+  let t = pb.anchorT + ((now - pb.anchorWall) / 1000) * pb.speed;
+  const last = pb.frames.length ? pb.frames[pb.frames.length - 1].t : pb.start;
+  if (t > last && pb.loadedTo < pb.end - SAME_T) {   // the next window is not here yet: wait for it
+    t = last;
+    pb.anchorT = t;
+    pb.anchorWall = now;
+  }
+  if (t >= pb.end) {
+    t = pb.end;
+    pb.playing = false;
+    pb.anchorT = t;
+    renderPlayButton(pb);
+  }
+  return t;
+}
+
+function setPlayhead(pb, t) {
+  pb.anchorT = Math.min(Math.max(t, pb.start), pb.end);
+  pb.anchorWall = performance.now();
+}
+
+function renderPlayButton(pb) {
+  $("run-play").innerHTML = pb.playing ? "&#10073;&#10073; Pause" : "&#9654; Play";
+}
+
+async function fetchWindow(pb, from) {
+  pb.fetching = true;
+  const generation = pb.generation;
+  const to = Math.min(pb.end, from + RUN_WINDOW_S);
+  let data;
+  try {
+    data = await api("GET", `/api/runs/${pb.runId}/trajectories?from=${from}&to=${to}&limit=${RUN_ROWS_PER_FETCH}`);
+  } catch (err) {
+    showError(err.message);
+    if (generation === pb.generation) pb.playing = false;
+    renderPlayButton(pb);
+    return;
+  } finally {
+    if (generation === pb.generation) pb.fetching = false;
+  }
+  if (generation !== pb.generation || runs.playback !== pb) return;
+  const last = pb.frames.length ? pb.frames[pb.frames.length - 1].t : -Infinity;
+  pb.frames.push(...framesOf(data).filter((f) => f.t > last + SAME_T));
+  const truncated = data.truncated && data.next_from !== null && data.next_from !== undefined;
+  pb.nextFrom = truncated ? Number(data.next_from) : to;
+  pb.loadedTo = truncated ? Number(data.next_from) - SAME_T : to;
+  if (!pb.frames.length && to < pb.end - SAME_T) {   // a stretch without samples: read on past it
+    fetchWindow(pb, to);
+    return;
+  }
+  if (!pb.playing) drawPlayback(pb);
+  ensureFrames(pb, playhead(pb));
+}
+
+/** Frames around t: a new window after a seek outside the loaded ones, the next one ahead. */
+function ensureFrames(pb, t) {
+  const frames = pb.frames;
+  if (!frames.length && pb.fetching) return;       // the window for t is on its way
+  const first = frames.length ? frames[0].t : Infinity;
+  const outside = !frames.length || (t < first - SAME_T && first > pb.start + SAME_T) || t > pb.loadedTo + SAME_T;
+  if (outside) {
+    pb.generation += 1;
+    pb.frames = [];
+    pb.fetching = false;
+    pb.loadedTo = -Infinity;
+    fetchWindow(pb, Math.max(pb.start, t - 1.5));
+    return;
+  }
+  let keep = 0;                                   // drop frames well behind the playhead
+  while (keep + 1 < frames.length && frames[keep + 1].t < t - RUN_KEEP_BEHIND_S) keep += 1;
+  if (keep) pb.frames = frames.slice(keep);
+  if (!pb.fetching && pb.loadedTo < pb.end - SAME_T && t + RUN_PREFETCH_S * Math.max(1, pb.speed / 4) > pb.loadedTo) {
+    fetchWindow(pb, pb.nextFrom);
+  }
+}
+
+/** (frame at or before t, the next frame or null, fraction between them). */
+function framesAround(pb, t) {
+  const frames = pb.frames;
+  let lo = 0;
+  let hi = frames.length - 1;
+  if (hi < 0) return [null, null, 0];
+  if (t <= frames[0].t) return [frames[0], null, 0];
+  while (lo < hi) {                                // the last frame with frame.t <= t
+    const mid = (lo + hi + 1) >> 1;
+    if (frames[mid].t <= t + SAME_T) lo = mid; else hi = mid - 1;
+  }
+  const a = frames[lo];
+  const b = lo + 1 < frames.length ? frames[lo + 1] : null;
+  if (!b || t <= a.t + SAME_T) return [a, null, 0];
+  return [a, b, (t - a.t) / (b.t - a.t)];
+}
+
+function drawPlayback(pb) {
+  const canvas = $("run-canvas");
+  const ratio = window.devicePixelRatio || 1;
+  const cssSize = Math.max(120, Math.round(canvas.clientWidth || 520));
+  const size = Math.round(cssSize * ratio);
+  if (canvas.width !== size || canvas.height !== size) {
+    canvas.width = size;
+    canvas.height = size;
+  }
+  const ctx = canvas.getContext("2d");
+  ctx.setTransform(1, 0, 0, 1, 0, 0);
+  ctx.fillStyle = "#0d1218";
+  ctx.fillRect(0, 0, size, size);
+  const t = pb.hasSamples ? playhead(pb) : 0;
+  const R = pb.sectorRadius;
+  const scale = (size / 2 - 8 * ratio) / R;
+  const cx = size / 2;
+  const cy = size / 2;
+  ctx.lineWidth = 1 * ratio;
+  ctx.strokeStyle = "#223243";
+  ctx.beginPath();
+  ctx.arc(cx, cy, (R / 2) * scale, 0, 2 * Math.PI);
+  ctx.moveTo(cx - R * scale, cy);
+  ctx.lineTo(cx + R * scale, cy);
+  ctx.moveTo(cx, cy - R * scale);
+  ctx.lineTo(cx, cy + R * scale);
+  ctx.stroke();
+  ctx.strokeStyle = "rgb(120, 170, 200)";
+  ctx.lineWidth = 1.5 * ratio;
+  ctx.beginPath();
+  ctx.arc(cx, cy, R * scale, 0, 2 * Math.PI);
+  ctx.stroke();
+
+  const [a, b, frac] = framesAround(pb, t);
+  let drawn = 0;
+  if (a) {
+    const paths = new Map();                       // one path per colour (class, holding): few fills
+    const pathOf = (cls, holding) => {
+      const key = cls * 2 + (holding ? 1 : 0);
+      let path = paths.get(key);
+      if (!path) {
+        path = new Path2D();
+        paths.set(key, path);
+      }
+      return path;
+    };
+    for (let i = 0; i < a.n; i += 1) {
+      let x = a.x[i];
+      let y = a.y[i];
+      let h = a.heading[i];
+      if (b) {
+        const k = b.index.get(a.callsign[i]);
+        if (k !== undefined) {
+          x += frac * (b.x[k] - x);
+          y += frac * (b.y[k] - y);
+          let turn = b.heading[k] - h;
+          turn = ((turn + Math.PI) % (2 * Math.PI) + 2 * Math.PI) % (2 * Math.PI) - Math.PI;   // shortest
+          h += frac * turn;
+        }
+      }
+      const px = cx + x * scale;
+      const py = cy - y * scale;
+      const path = pathOf(Math.min(Math.max(a.priority[i], 0), 5), a.status[i] === "holding");
+      const mode = a.mode[i];
+      const radius = (pb.radius.get(a.callsign[i]) ?? pb.defaultRadius) * scale;
+      if (mode === "obstacle" || mode === "moving_obstacle") {
+        const r = Math.max(radius, 3 * ratio);
+        path.moveTo(px + r, py);
+        path.arc(px, py, r, 0, 2 * Math.PI);
+      } else {                                     // a delta-wing arrow along the heading
+        const symbol = Math.min(Math.max(1.25 * radius, 6 * ratio), 16 * ratio);   // as the 3D viewer's size
+        const dx = symbol * Math.cos(h);
+        const dy = -symbol * Math.sin(h);          // canvas y grows downwards
+        path.moveTo(px + dx, py + dy);
+        path.lineTo(px - 0.7 * dx + 0.6 * dy, py - 0.7 * dy - 0.6 * dx);
+        path.lineTo(px - 0.35 * dx, py - 0.35 * dy);
+        path.lineTo(px - 0.7 * dx - 0.6 * dy, py - 0.7 * dy + 0.6 * dx);
+        path.closePath();
+      }
+      drawn += 1;
+    }
+    for (const [key, path] of paths) {
+      ctx.globalAlpha = key % 2 ? 0.55 : 1;        // arrived / holding: dimmer, as in the 3D viewer
+      ctx.fillStyle = pb.colors[key >> 1];
+      ctx.fill(path);
+    }
+    ctx.globalAlpha = 1;
+  }
+  ctx.fillStyle = "#7f93a6";
+  ctx.font = `${11 * ratio}px ui-monospace, monospace`;
+  ctx.fillText(pb.hasSamples ? `t ${fmtTime(t)}  ·  ${drawn} aircraft` : "no trajectory samples in this run",
+               8 * ratio, 16 * ratio);
+  ctx.fillText(`R ${fmt(R)} ${pb.lengthUnit}`, 8 * ratio, size - 8 * ratio);
+  canvas.dataset.t = pb.hasSamples ? t.toFixed(3) : "";
+  canvas.dataset.aircraft = String(drawn);
+  canvas.dataset.frames = String(pb.frames.length);
+
+  $("run-time").textContent = pb.hasSamples ? `${fmtTime(t)} / ${fmtTime(pb.end)}` : "–";
+  const seek = $("run-seek");
+  if (!pb.dragging && document.activeElement !== seek) seek.value = String(t);
+  renderNearEvents(t);
+  if (pb.hasSamples) ensureFrames(pb, t);
+}
+
+function renderNearEvents(t) {
+  const shown = [];
+  for (let i = runs.events.length - 1; i >= 0 && shown.length < 3; i -= 1) {
+    if ((runs.events[i].t ?? -Infinity) <= t + SAME_T) shown.push(runs.events[i]);
+  }
+  const list = $("run-near");
+  const key = shown.map((e) => e.seq).join(",");
+  if (list.dataset.key === key) return;
+  list.dataset.key = key;
+  list.replaceChildren(...shown.map(eventItem));
+}
+
+function animate(pb) {
+  if (runs.playback !== pb) return;
+  drawPlayback(pb);
+  if (pb.playing) pb.raf = requestAnimationFrame(() => animate(pb));
+}
+
+function wireRuns() {
+  $("btn-runs").addEventListener("click", () => showRunsView(!runs.open));
+  $("runs-refresh").addEventListener("click", () => {
+    loadRuns();
+    if (runs.current) openRun(runs.current.id);
+  });
+  $("run-events-more").addEventListener("click", () => runs.current && loadRunEvents(runs.current.id));
+  $("run-play").addEventListener("click", () => {
+    const pb = runs.playback;
+    if (!pb || !pb.hasSamples) return;
+    const t = playhead(pb);
+    pb.playing = !pb.playing;
+    setPlayhead(pb, pb.playing && t >= pb.end ? pb.start : t);
+    renderPlayButton(pb);
+    cancelAnimationFrame(pb.raf);
+    animate(pb);
+  });
+  $("run-speed").addEventListener("change", (ev) => {
+    const pb = runs.playback;
+    if (!pb) return;
+    setPlayhead(pb, playhead(pb));
+    pb.speed = Number(ev.target.value) || 1;
+  });
+  const seek = $("run-seek");
+  seek.addEventListener("pointerdown", () => { if (runs.playback) runs.playback.dragging = true; });
+  seek.addEventListener("pointerup", () => { if (runs.playback) runs.playback.dragging = false; });
+  seek.addEventListener("input", () => {
+    const pb = runs.playback;
+    if (!pb) return;
+    setPlayhead(pb, Number(seek.value));
+    drawPlayback(pb);
+  });
+  window.addEventListener("resize", () => runs.playback && drawPlayback(runs.playback));
+}
+
 // ------------------------------------------------------------------ wiring
 function loop(fn, ms) {
   const tick = async () => {
@@ -583,6 +1138,7 @@ function wire() {
   });
   $("access-state").addEventListener("click", askForToken);
   renderAccess();
+  wireRuns();
   $("btn-start").addEventListener("click", () => act(() => api("POST", "/api/simulation/start")).then(afterCommand));
   $("btn-pause").addEventListener("click", () => act(() => api("POST", "/api/simulation/pause")).then(afterCommand));
   $("btn-reset").addEventListener("click", () => act(() => api("POST", "/api/simulation/reset")).then(afterCommand));
@@ -628,5 +1184,5 @@ async function main() {
   setupViewer();
 }
 
-window.nfatc = { state, describeError };   // for debugging in the browser console
+window.nfatc = { state, runs, describeError };   // for debugging in the browser console
 document.addEventListener("DOMContentLoaded", main);
