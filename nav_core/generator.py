@@ -12,11 +12,14 @@ gives the same scenario, on any machine):
   * ``emergency_sector``: ``random_sector`` plus scheduled mid-run emergencies (scenario ``events``).
   * ``dense_traffic``: matched traffic at a fixed density: every aircraft on its own entry-exit chord,
     nobody in conflict within the first minute when flying straight.
+  * ``matched_traffic``: the matched layout shared with the BlueSky comparison (60 sqrt(N/50) nm
+    sector, fixes on the ring R - 5 nm, 250..450 kt, exit within 5 nm of the fix).
   * ``holding_scene`` / ``holding_aircraft``: the paper's random scene of agents that hold at their
     targets (unitless unicycles; the same picture scaled to ATC units with the aircraft profile).
   * ``antipodal_circle`` / ``crossing_pair``: deterministic symmetric encounters.
 and :func:`with_envelope`, which gives any ATC scenario one of the named flight envelopes of
-:data:`ENVELOPES` (and a controller law).
+:data:`ENVELOPES` (and a controller law), and :func:`with_classes`, which re-deals the controlled
+aircraft among priority classes in given shares.
 No overlaps at t = 0 (rejection against the already placed aircraft with a tree).
 """
 
@@ -164,6 +167,28 @@ def with_envelope(scenario: Scenario, envelope: str = "default", law: str | None
     return parse_scenario(data)
 
 
+def with_classes(scenario: Scenario, shares: dict[int, float], seed: int) -> Scenario:
+    """The scenario with its controlled aircraft (mode normal) re-dealt among the classes of
+    ``shares`` ({class >= 1: share}, shares > 0, normalised): exact counts by the largest remainder
+    of share x count, dealt to a seeded random permutation of the aircraft (stream [seed, 0xC1]).
+    Class-0 entities (faulty, emergency, obstacles) keep theirs.  Re-validated."""
+    if not shares or any(int(c) < 1 for c in shares) or any(not (v > 0) for v in shares.values()):
+        raise ValueError("classes: every class must be >= 1 with a share > 0")
+    data = scenario.model_dump(mode="json", exclude_none=True)
+    controlled = np.flatnonzero([a.get("mode", "normal") == "normal" for a in data["aircraft"]])
+    classes = np.array(sorted(int(c) for c in shares))
+    weight = np.array([float(shares[c]) for c in sorted(shares, key=int)])
+    ideal = weight / weight.sum() * controlled.size
+    counts = np.floor(ideal).astype(np.int64)
+    short = controlled.size - int(counts.sum())
+    counts[np.argsort(-(ideal - counts), kind="stable")[:short]] += 1
+    dealt = np.repeat(classes, counts)
+    order = np.random.default_rng([seed, 0xC1]).permutation(controlled.size)
+    for row, priority in zip(controlled[order].tolist(), dealt.tolist()):
+        data["aircraft"][row]["priority"] = int(priority)
+    return parse_scenario(data)
+
+
 # --------------------------------------------------------------------------- helpers
 def _bearing(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
     """ATC heading (deg clockwise from north) of the vector (dx, dy)."""
@@ -303,7 +328,41 @@ def dense_traffic(n: int = 200, seed: int = 1, density: float = DENSE_DENSITY, s
     (``duration`` overrides)."""
     rng = np.random.default_rng([seed, n, 0xD])
     sector = dense_radius(n, density)
-    ring = 0.9 * sector
+    pos, exit_fix, speed = _chord_starts(rng, n, 0.9 * sector, speed_kt, radius, min_distance, clear_time)
+    if len(pos) < n:
+        raise ValueError(f"could not place {n} aircraft at density {density:g}; lower the density")
+    heading = _bearing(exit_fix[:, 0] - pos[:, 0], exit_fix[:, 1] - pos[:, 1])
+    aircraft = [dict(callsign=f"DNS{i + 1:04d}", x=float(pos[i, 0]), y=float(pos[i, 1]), heading=float(heading[i]),
+                     speed=float(speed[i]), radius=radius, priority=1,
+                     target=dict(x=float(exit_fix[i, 0]), y=float(exit_fix[i, 1])),
+                     arrival_radius=max(2.0, 2 * radius), on_arrival="exit") for i in range(n)]
+    mean_speed = 0.5 * (speed_kt[0] + speed_kt[1])
+    return parse_scenario(dict(
+        name=name or f"dense_{n}_s{seed}", units="atc", profile="aircraft",
+        description=(f"{n} aircraft, seed {seed}: matched chords at {density * 1000:g} per 1000 nm^2 in a "
+                     f"{sector:.1f} nm sector, starts >= {min_distance:g} nm apart, "
+                     f"no conflict within {clear_time:g} s"),
+        sector_radius=sector, sensing_range=sensing_range, dt=1.0,
+        duration=duration if duration is not None else (600.0 if n <= 200 else 300.0),
+        limits=dict(speed_min=round(0.4 * mean_speed), speed_max=round(1.25 * mean_speed)),
+        aircraft=aircraft))
+
+
+def _in_conflict(dp: np.ndarray, dv: np.ndarray, min_distance: float, separation: float, horizon: float) -> np.ndarray:
+    """Pairs closer than min_distance now, or predicted within ``separation`` within ``horizon``."""
+    return (np.hypot(dp[:, 0], dp[:, 1]) < min_distance) | (closest_approach(dp, dv, horizon) < separation)
+
+
+def _chord_starts(rng: np.random.Generator, n: int, ring: float, speed_kt: tuple[float, float], radius: float,
+                  min_distance: float, clear_time: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Up to n (start, exit fix, speed kt) on their own entry-exit chords of the ring of radius ``ring``.
+
+    Entry and exit fixes on the ring, the exit 90..270 deg further round; the start at a uniform
+    fraction 0..0.75 along the chord, heading along it, at a speed uniform in ``speed_kt``.
+    Rejection (batched, with a tree; a rejected aircraft gets a whole new chord): every start at
+    least ``min_distance`` from every other, and no pair predicted within 2 ``radius`` within
+    ``clear_time`` s when flying straight at the initial velocities.  Fewer than n rows when the
+    ring is too crowded (the caller raises)."""
     v_max = speed_kt[1] / 3600.0
     reach = max(min_distance, 2 * radius + 2 * v_max * clear_time)   # farther apart: no conflict possible
     pos = np.zeros((0, 2))
@@ -345,28 +404,62 @@ def dense_traffic(n: int = 200, seed: int = 1, density: float = DENSE_DENSITY, s
         take = np.flatnonzero(keep)[:need]
         pos, vel = np.vstack([pos, start[take]]), np.vstack([vel, v[take]])
         exit_fix, speed = np.vstack([exit_fix, out[take]]), np.concatenate([speed, s[take]])
-    if len(pos) < n:
-        raise ValueError(f"could not place {n} aircraft at density {density:g}; lower the density")
+    return pos, exit_fix, speed
+
+
+# --------------------------------------------------------------------------- matched traffic
+MATCHED_REFERENCE_AIRCRAFT = 50     # 60 nm sector at 50 aircraft; the radius grows with sqrt(n)
+MATCHED_REFERENCE_RADIUS = 60.0     # nm
+
+
+def matched_radius(n_aircraft: int) -> float:
+    """The matched-traffic sector radius: 60 sqrt(n / 50) nm (constant density, ~4.4 per 1000 nm^2)."""
+    return MATCHED_REFERENCE_RADIUS * math.sqrt(n_aircraft / MATCHED_REFERENCE_AIRCRAFT)
+
+
+def matched_traffic(n_aircraft: int, seed: int, *, sector_radius: float | None = None, fix_inset: float = 5.0,
+                    speed_kt: tuple[float, float] = (250.0, 450.0), radius: float = 2.5,
+                    arrival_radius: float = 5.0, min_distance: float = 7.5, clear_time: float = 60.0,
+                    sensing_range: float = 20.0, priorities: tuple[int, ...] = (1,),
+                    duration: float | None = None, name: str | None = None) -> Scenario:
+    """Matched traffic (the layout shared with the BlueSky comparison, bench/vs_bluesky.py).
+
+    A circular sector of radius 60 sqrt(n / 50) nm (``sector_radius`` overrides); entry and exit
+    fixes on the ring R - ``fix_inset`` (5 nm), the exit 90..270 deg further round; every aircraft
+    starts on its own entry-exit chord (a uniform fraction 0..0.75 along it) heading for its exit
+    fix at a speed uniform in 250..450 kt; starts at least 7.5 nm apart and no pair predicted in
+    LoS (closer than 2 r = 5 nm: radius 2.5 nm each) within 60 s flying straight; removed within
+    5 nm of the fix (on_arrival exit, arrival_radius 5).  Classes drawn from ``priorities`` (all
+    class 1 by default).  Speed band 0.4 x the lowest to 1.25 x the highest speed.  Duration: the
+    slowest straight flight to the fix plus 50 %, rounded up to a minute (``duration`` overrides).
+    Deterministic for (n_aircraft, seed, the other arguments)."""
+    if n_aircraft < 1:
+        raise ValueError("n_aircraft must be >= 1")
+    rng = np.random.default_rng([seed, n_aircraft, 0x4D])
+    sector = matched_radius(n_aircraft) if sector_radius is None else float(sector_radius)
+    ring = sector - fix_inset
+    if ring <= radius:
+        raise ValueError(f"sector_radius {sector:g} leaves no ring for the fixes (fix_inset {fix_inset:g})")
+    pos, exit_fix, speed = _chord_starts(rng, n_aircraft, ring, speed_kt, radius, min_distance, clear_time)
+    if len(pos) < n_aircraft:
+        raise ValueError(f"could not place {n_aircraft} aircraft in a {sector:g} nm sector; lower the count")
     heading = _bearing(exit_fix[:, 0] - pos[:, 0], exit_fix[:, 1] - pos[:, 1])
-    aircraft = [dict(callsign=f"DNS{i + 1:04d}", x=float(pos[i, 0]), y=float(pos[i, 1]), heading=float(heading[i]),
-                     speed=float(speed[i]), radius=radius, priority=1,
+    prio = rng.choice(np.asarray(priorities), n_aircraft)
+    flight = np.hypot(*(exit_fix - pos).T) / (speed / 3600.0)
+    width = max(4, len(str(n_aircraft)))
+    aircraft = [dict(callsign=f"MT{i + 1:0{width}d}", x=float(pos[i, 0]), y=float(pos[i, 1]),
+                     heading=float(heading[i]), speed=float(speed[i]), radius=radius, priority=int(prio[i]),
                      target=dict(x=float(exit_fix[i, 0]), y=float(exit_fix[i, 1])),
-                     arrival_radius=max(2.0, 2 * radius), on_arrival="exit") for i in range(n)]
-    mean_speed = 0.5 * (speed_kt[0] + speed_kt[1])
+                     arrival_radius=arrival_radius, on_arrival="exit") for i in range(n_aircraft)]
     return parse_scenario(dict(
-        name=name or f"dense_{n}_s{seed}", units="atc", profile="aircraft",
-        description=(f"{n} aircraft, seed {seed}: matched chords at {density * 1000:g} per 1000 nm^2 in a "
-                     f"{sector:.1f} nm sector, starts >= {min_distance:g} nm apart, "
-                     f"no conflict within {clear_time:g} s"),
+        name=name or f"matched_{n_aircraft}_s{seed}", units="atc", profile="aircraft",
+        description=(f"{n_aircraft} aircraft, seed {seed}: matched chords in a {sector:.1f} nm sector, fixes on the "
+                     f"{ring:.1f} nm ring, {speed_kt[0]:g}-{speed_kt[1]:g} kt, starts >= {min_distance:g} nm apart, "
+                     f"no LoS within {clear_time:g} s"),
         sector_radius=sector, sensing_range=sensing_range, dt=1.0,
-        duration=duration if duration is not None else (600.0 if n <= 200 else 300.0),
-        limits=dict(speed_min=round(0.4 * mean_speed), speed_max=round(1.25 * mean_speed)),
+        duration=duration if duration is not None else 60.0 * math.ceil(1.5 * float(flight.max()) / 60.0),
+        limits=dict(speed_min=round(0.4 * speed_kt[0]), speed_max=round(1.25 * speed_kt[1])),
         aircraft=aircraft))
-
-
-def _in_conflict(dp: np.ndarray, dv: np.ndarray, min_distance: float, separation: float, horizon: float) -> np.ndarray:
-    """Pairs closer than min_distance now, or predicted within ``separation`` within ``horizon``."""
-    return (np.hypot(dp[:, 0], dp[:, 1]) < min_distance) | (closest_approach(dp, dv, horizon) < separation)
 
 
 # --------------------------------------------------------------------------- holding scenes

@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .batch_cli import BATCH_COMMANDS, add_batch_parsers, batch_dispatch
+
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nfatc", description="NF-ATC: decentralised navigation-function ATC simulation")
@@ -68,6 +70,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="a Host name clients may use besides localhost/127.0.0.1/::1 (repeatable)")
     access.add_argument("--allowed-origin", action="append", default=[], metavar="ORIGIN",
                         help="a web origin (http://host:port) allowed to send commands (repeatable)")
+    add_batch_parsers(sub)      # batch, report (server.batch_cli)
     return parser
 
 
@@ -79,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "replay":
         from .replay import replay_command
         return replay_command(args)
+    if args.command in BATCH_COMMANDS:
+        return batch_dispatch(args)
     if args.command == "figures":
         from .figures import figures_command
         return figures_command(args)

@@ -202,3 +202,37 @@ def test_with_envelope():
     assert g.with_envelope(unitless, "tight").limits == unitless.limits    # unitless: limits kept
     with pytest.raises(ValueError):
         g.with_envelope(base, "nonsense")
+
+
+def test_matched_traffic_layout():
+    for n, seed in ((50, 1), (200, 3)):
+        s = g.matched_traffic(n, seed)
+        assert s == g.matched_traffic(n, seed) and s != g.matched_traffic(n, seed + 1)
+        assert s.sector_radius == pytest.approx(60.0 * math.sqrt(n / 50))
+        q, v = positions(s), velocities(s)
+        assert len(s.aircraft) == n
+        assert all(a.on_arrival == "exit" and a.arrival_radius == 5.0 and a.radius == 2.5 and a.priority == 1
+                   for a in s.aircraft)
+        assert all(250.0 <= a.speed <= 450.0 for a in s.aircraft)
+        fixes = np.array([[a.target.x, a.target.y] for a in s.aircraft])
+        assert np.allclose(np.hypot(*fixes.T), s.sector_radius - 5.0)       # exit fixes on the ring R - 5 nm
+        i, j = np.triu_indices(n, 1)
+        dp, dv = q[i] - q[j], v[i] - v[j]
+        assert np.hypot(*dp.T).min() >= 7.5
+        assert g.closest_approach(dp, dv, 60.0).min() >= 5.0 - 1e-9        # no LoS within 60 s flying straight
+        bearing = np.degrees(np.arctan2(fixes[:, 0] - q[:, 0], fixes[:, 1] - q[:, 1])) % 360.0
+        heading = np.array([a.heading for a in s.aircraft])
+        assert np.abs((heading - bearing + 180.0) % 360.0 - 180.0).max() < 1e-9   # along its chord
+    assert g.matched_traffic(20, 1, sector_radius=50.0).sector_radius == 50.0
+
+
+def test_with_classes_deals_exact_shares_to_controlled_aircraft():
+    base = g.faulty_sector(40, 2, crossers=3)
+    mixed = g.with_classes(base, {1: 0.5, 2: 0.3, 3: 0.2}, seed=7)
+    controlled = [a.priority for a in mixed.aircraft if a.mode == "normal"]
+    assert sorted(controlled).count(1) == 20 and controlled.count(2) == 12 and controlled.count(3) == 8
+    assert [a.priority for a in mixed.aircraft if a.mode != "normal"] == [0, 0, 0]
+    assert mixed == g.with_classes(base, {1: 0.5, 2: 0.3, 3: 0.2}, seed=7)
+    assert [(a.x, a.y) for a in mixed.aircraft] == [(a.x, a.y) for a in base.aircraft]
+    with pytest.raises(ValueError):
+        g.with_classes(base, {0: 1.0}, seed=1)
