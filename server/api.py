@@ -19,10 +19,11 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, Body, FastAPI, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Body, Depends, FastAPI, Header, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match, Mount
 
@@ -41,6 +42,7 @@ from .snapshot import Snapshot
 logger = logging.getLogger("nfatc.api")
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 STREAM_MAX_HZ = 10.0
+EVENT_SEQ_MAX = 2**53 - 1          # event numbers a client may name (exact in a JavaScript number)
 
 
 # ---------------------------------------------------------------------------- error bodies
@@ -141,6 +143,20 @@ class StreamEncoder:
 
 
 # ---------------------------------------------------------------------------- routes
+SOURCE_HEADER = "X-NFATC-Source"
+CLIENT_SOURCES = ("api", "console")     # the sources a client may name; anything else is "api"
+
+
+def command_source(source: Annotated[str | None, Header(
+        alias=SOURCE_HEADER, description="who sends the command, for the event log and the audit trail: "
+        "'console' (the operator console) or 'api' (the default; any other value counts as 'api')")] = None) -> str:
+    """The ``source=`` a command is recorded with (events, audit trail)."""
+    return source if source in CLIENT_SOURCES else "api"
+
+
+Source = Annotated[str, Depends(command_source)]
+
+
 def _simulation_router(service: SimulationService) -> APIRouter:
     router = APIRouter(tags=["simulation"], responses=ERRORS)
 
@@ -156,51 +172,59 @@ def _simulation_router(service: SimulationService) -> APIRouter:
         return json_safe(service.status())
 
     @router.patch("/simulation", response_model=SimulationState)
-    def patch_simulation(body: SimulationPatch) -> dict[str, Any]:
+    def patch_simulation(body: SimulationPatch, source: Source) -> dict[str, Any]:
         """Change speed ("max" = as fast as possible), dt and controller gains (partial)."""
         controller = body.controller.model_dump(exclude_none=True) if body.controller else None
         if body.dt is not None or controller:
-            service.configure(dt=body.dt, controller=controller)
+            service.configure(dt=body.dt, controller=controller, source=source)
         if body.speed is not None:
-            service.set_speed(body.speed)
+            service.set_speed(body.speed, source=source)
         return json_safe(service.status())
 
     @router.post("/simulation/load", response_model=RunState)
-    def load(body: LoadRequest) -> dict[str, Any]:
+    def load(body: LoadRequest, source: Source) -> dict[str, Any]:
         """Load a scenario by name ({"scenario": name}) or inline ({"inline": {...}})."""
         if (body.scenario is None) == (body.inline is None):
             raise FieldError("scenario", "give exactly one of scenario (a name) or inline (a scenario)")
         if body.scenario is not None:
-            return service.load(body.scenario, paused=body.paused)
+            return service.load(body.scenario, paused=body.paused, source=source)
         try:
-            return service.load(body.inline, paused=body.paused)
+            return service.load(body.inline, paused=body.paused, source=source)
         except ScenarioError as error:
             raise FieldError(problems=[{"field": f"inline.{p['field']}", "message": p["message"]}
                                        for p in error.problems]) from None
 
     @router.post("/simulation/start", response_model=RunState)
-    def start() -> dict[str, Any]:
-        return service.play()
+    def start(source: Source) -> dict[str, Any]:
+        return service.play(source=source)
 
     @router.post("/simulation/pause", response_model=RunState)
-    def pause() -> dict[str, Any]:
-        return service.pause()
+    def pause(source: Source) -> dict[str, Any]:
+        return service.pause(source=source)
 
     @router.post("/simulation/reset", response_model=RunState)
-    def reset() -> dict[str, Any]:
-        return service.reset()
+    def reset(source: Source) -> dict[str, Any]:
+        return service.reset(source=source)
 
     @router.post("/simulation/step", response_model=RunState)
-    def step(body: Annotated[StepRequest | None, Body()] = None) -> dict[str, Any]:
+    def step(source: Source, body: Annotated[StepRequest | None, Body()] = None) -> dict[str, Any]:
         """Advance count steps now (1..10000); the response says how many were done."""
-        return service.step((body or StepRequest()).count)
+        return service.step((body or StepRequest()).count, source=source)
 
     @router.get("/events", response_model=EventsPage)
-    async def events(since: Annotated[int, Query(ge=0)] = 0, type: Annotated[str | None, Query(max_length=64)] = None,
-                     limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> dict[str, Any]:
+    async def events(since: Annotated[int, Query(ge=0, le=EVENT_SEQ_MAX)] = 0,
+                     type: Annotated[str | None, Query(max_length=256, description=(
+                         "one event type or several, comma-separated"))] = None,
+                     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+                     before: Annotated[int | None, Query(ge=1, le=EVENT_SEQ_MAX, description=(
+                         "instead of since: the newest `limit` events with seq < before (paging "
+                         "backwards: 'load older')"))] = None) -> dict[str, Any]:
         """Events after ``since`` (oldest first): loss_of_separation, arrival, exit, priority_change,
-        spawn, removed, left_sector, error, ... ; ask again with ``since=next_since``."""
-        page, next_since = service.events_page(since, type, limit)
+        spawn, removed, left_sector, limit_binding, error, scenario_loaded, reset, ... ; ask again
+        with ``since=next_since``.  With ``before``: the newest ``limit`` events before that seq,
+        oldest first (``next_since`` is then the largest seq returned).  Live clients can get every
+        event pushed instead: ``/api/stream?events=true``."""
+        page, next_since = service.events_page(since, type, limit, before=before)
         return {"events": json_safe(page), "next_since": next_since}
 
     return router
@@ -234,22 +258,22 @@ def _aircraft_router(service: SimulationService) -> APIRouter:
         return service.aircraft_list(priority=priority, mode=mode, status=status)
 
     @router.post("", response_model=AircraftState, status_code=201)
-    def spawn(body: SpawnRequest) -> dict[str, Any]:
-        return service.spawn_aircraft(body)
+    def spawn(body: SpawnRequest, source: Source) -> dict[str, Any]:
+        return service.spawn_aircraft(body, source=source)
 
     @router.get("/{callsign}", response_model=AircraftState)
     async def detail(callsign: str) -> dict[str, Any]:
         return service.aircraft_detail(callsign)
 
     @router.patch("/{callsign}", response_model=AircraftPatchResult)
-    def patch(callsign: str, body: AircraftPatch) -> dict[str, Any]:
+    def patch(callsign: str, body: AircraftPatch, source: Source) -> dict[str, Any]:
         target = None if body.target is None else (body.target.x, body.target.y)
         return service.patch_aircraft(callsign, priority=body.priority, mode=body.mode, target=target,
-                                      speed=body.speed, source="api")
+                                      speed=body.speed, source=source)
 
     @router.delete("/{callsign}", response_model=Removed)
-    def remove(callsign: str) -> dict[str, Any]:
-        return service.remove_aircraft(callsign)
+    def remove(callsign: str, source: Source) -> dict[str, Any]:
+        return service.remove_aircraft(callsign, source=source)
 
     @router.get("/{callsign}/field", response_model=FieldGrid)
     def field(callsign: str, size: Annotated[int, Query(ge=8, le=256)] = 64) -> dict[str, Any]:
@@ -260,11 +284,58 @@ def _aircraft_router(service: SimulationService) -> APIRouter:
 
 
 def _stream_route(app: FastAPI, service: SimulationService) -> None:
+    """``/api/stream``: snapshot frames and, on request, the detail the console's table shows and
+    the event log as it grows (see the route's docstring for the frames)."""
     encoder = StreamEncoder()
+    detailed: dict[str, Any] = {"version": -1, "text": ""}
+    event_frame_max = 1000        # events per frame; a full frame is followed at once by the next
+    event_lag_max = 20_000        # events a client may fall behind before it skips ahead (and is told)
+    event_backlog = 200           # events of the current run a new client gets first
+    run_markers = "scenario_loaded,reset,resumed"
+
+    def encode_detailed(snapshot: Snapshot) -> str:
+        """The snapshot frame plus Phi, time left, the LoS/arrival metrics, the counts and whether the
+        run is complete: everything the console shows of one instant, from that one snapshot."""
+        if snapshot.version != detailed["version"]:
+            flying = (snapshot.status == "active") & np.isin(snapshot.mode, ("normal", "emergency"))
+            metrics = snapshot.metrics
+            extra = json.dumps({
+                "phi": json_safe(snapshot.phi.round(4).tolist()),
+                "time_left": json_safe(snapshot.time_left.round(1).tolist()),
+                "counts": snapshot.counts, "complete": not bool(flying.any()), "dt": snapshot.dt,
+                "metrics": json_safe({key: metrics.get(key) for key in (
+                    "los_controlled", "los_uncontrolled", "min_clearance", "arrivals", "still_flying")}),
+            }, allow_nan=False)
+            detailed.update(version=snapshot.version, text=encoder.encode(snapshot)[:-1] + ", " + extra[1:])
+        return detailed["text"]
+
+    def newest_seq() -> int:
+        page, _ = service.events_page(limit=1, before=EVENT_SEQ_MAX)
+        return int(page[-1]["seq"]) if page else 0
+
+    def backlog() -> dict[str, Any]:
+        """The first events frame of a new client: the present, i.e. the newest events of the run
+        loaded now (from its scenario_loaded / reset / resumed marker on)."""
+        marker, _ = service.events_page(type=run_markers, limit=1, before=EVENT_SEQ_MAX)
+        first = int(marker[-1]["seq"]) if marker else 0
+        recent, _ = service.events_page(limit=event_backlog, before=EVENT_SEQ_MAX)
+        page = [event for event in recent if event["seq"] >= first]
+        return {"type": "events", "events": page, "next_since": int(recent[-1]["seq"]) if recent else 0,
+                "backlog": True, "run_start": first or None,
+                "older": bool(page) and int(page[0]["seq"]) > first}
 
     @app.websocket("/api/stream")
-    async def stream(websocket: WebSocket, hz: float = STREAM_MAX_HZ) -> None:
-        """Compact snapshots of all aircraft, at most ``hz`` (<= 10) per second, only when changed."""
+    async def stream(websocket: WebSocket, hz: float = STREAM_MAX_HZ, detail: bool = False,
+                     events: bool = False, since: int | None = None) -> None:
+        """Compact snapshots of all aircraft, at most ``hz`` (<= 10) per second, only when changed.
+
+        ``detail=true``: each snapshot frame also has ``phi``, ``time_left``, ``counts``, ``metrics``
+        (LoS, minimum clearance, arrivals) and ``complete`` of the same instant.
+        ``events=true``: also ``{"type": "events", "events": [...], "next_since": n}`` frames with
+        every new event (oldest first, up to 1000 a frame, as fast as they come), starting with the
+        newest 200 of the current run (``"backlog": true``, ``"older"``: there are more, see
+        ``GET /api/events?before=``), or from ``since`` when given.  A client more than 20000
+        events behind skips ahead: the frame says ``"skipped": k``."""
         period = 1.0 / min(max(hz, 0.1), STREAM_MAX_HZ) if math.isfinite(hz) else 1.0 / STREAM_MAX_HZ
         await websocket.accept()
         closed = asyncio.Event()
@@ -278,14 +349,42 @@ def _stream_route(app: FastAPI, service: SimulationService) -> None:
             finally:
                 closed.set()
 
+        def send_events(frame: dict[str, Any]) -> Any:
+            frame["events"] = json_safe(frame["events"])
+            return websocket.send_text(json.dumps(frame, allow_nan=False))
+
         watcher = asyncio.create_task(watch())
         sent = -1
+        cursor: int | None = None
         try:
+            if events:
+                if since is None or since < 0:
+                    first = backlog()
+                    cursor = int(first["next_since"])
+                    await send_events(first)
+                else:
+                    cursor = int(since)
             while not closed.is_set():
                 snapshot = service.snapshot()
                 if snapshot.version != sent:
-                    await websocket.send_text(encoder.encode(snapshot))
+                    await websocket.send_text(encode_detailed(snapshot) if detail else encoder.encode(snapshot))
                     sent = snapshot.version
+                behind = False
+                if cursor is not None:
+                    skipped, newest = 0, newest_seq()
+                    if newest - cursor > event_lag_max:
+                        skipped, cursor = newest - event_frame_max - cursor, newest - event_frame_max
+                    page, next_since = service.events_page(cursor, None, event_frame_max)
+                    if page or skipped:
+                        frame: dict[str, Any] = {"type": "events", "events": page, "next_since": next_since}
+                        if skipped:
+                            frame["skipped"] = skipped
+                        await send_events(frame)
+                    behind = len(page) >= event_frame_max
+                    cursor = next_since
+                if behind:
+                    await asyncio.sleep(0)
+                    continue
                 try:
                     await asyncio.wait_for(closed.wait(), timeout=period)
                 except asyncio.TimeoutError:
@@ -368,9 +467,10 @@ def create_app(service: SimulationService, viewer_port: int | None = None,
 
     ``policy`` is enforced by :func:`server.security.install_security` (token, CSRF, Origin, Host);
     without one (tests, embedding) the app has no access control -- ``nfatc serve`` always gives one."""
-    app = FastAPI(title="NF-ATC", version="0.1.0",
-                  description="Live air-traffic-control simulation with decentralised, prioritised "
-                              "navigation functions.  Display units are the scenario's.")
+    # FastAPIOffline: /docs and /redoc with Swagger UI and ReDoc served from the package (no CDN)
+    app = FastAPIOffline(title="NF-ATC", version="0.1.0",
+                         description="Live air-traffic-control simulation with decentralised, prioritised "
+                                     "navigation functions.  Display units are the scenario's.")
     app.state.service = service
     app.state.viewer_port = viewer_port
     install_error_handlers(app)

@@ -1,7 +1,7 @@
 """Service errors (each maps to one HTTP status) and the checks of operator-supplied values.
 
 Owns NotFoundError (404), ConflictError (409), FieldError (422, names the field), ServiceBusy (503),
-InjectedFault (tests), and check_speed / check_priority / check_finite / resolve_change, which
+InjectedFault (tests), validated (a value through a REST body's model), check_speed and resolve_change, which
 raise FieldError before anything is changed.
 """
 
@@ -18,7 +18,6 @@ from nav_core.state import Mode, resolve_class
 
 from .models import SPEED_FACTOR_MAX, SPEED_FACTOR_MIN
 
-MAX_PRIORITY = 1000
 _TYPE_TAG = re.compile(r"\[|^(constrained-|function-|lax-|json-or-python|tagged-union|nullable|union|chain)"
                        r"|^(int|float|str|bool|dict|list|none|model|dataclass)$")
 
@@ -111,25 +110,6 @@ def check_speed(value: float | str | None) -> float | None:
     value = float(value)
     if not math.isfinite(value) or not SPEED_FACTOR_MIN <= value <= SPEED_FACTOR_MAX:
         raise FieldError("speed", f"must be a real-time factor {SPEED_FACTOR_MIN:g}..{SPEED_FACTOR_MAX:g} or 'max'")
-    return value
-
-
-def check_priority(value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise FieldError("priority", f"must be an integer 0..{MAX_PRIORITY}")
-    if not 0 <= int(value) <= MAX_PRIORITY:
-        raise FieldError("priority", f"must be in 0..{MAX_PRIORITY}")
-    return int(value)
-
-
-def check_finite(field: str, value: Any, minimum: float | None = None, strict: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise FieldError(field, "must be a number")
-    value = float(value)
-    if not math.isfinite(value):
-        raise FieldError(field, "must be finite")
-    if minimum is not None and (value <= minimum if strict else value < minimum):
-        raise FieldError(field, f"must be {'>' if strict else '>='} {minimum:g}")
     return value
 
 

@@ -343,6 +343,8 @@ class SimulationState(RunState):
                                      "until the next start")
     warnings: list[Problem] = Field(default_factory=list, description="what the scenario's sensing range "
                                          "cannot promise for its envelope (nav_core.feasibility)")
+    complete: bool = Field(default=False, description="no aircraft flies to a fix any more (every one "
+                           "arrived, exited, left the sector or was removed); the clock runs on until paused")
 
 
 class EventsPage(BaseModel):

@@ -2,6 +2,13 @@
 
 Owns the run command's I/O: loading the scenario (exit 2 with the problem on a bad one), stepping
 the nav_core Simulation to the end, the optional trajectory CSV and summary JSON, and the table.
+
+Progress: while it runs, a one-line bar on stderr shows the share of the duration simulated and the
+sim time reached (only when stderr is a terminal; ``--no-progress`` turns it off there too).  The
+summary goes to stdout: every figure names its unit in brackets, and the notes under the table say
+what the less obvious rows mean.  The trajectory CSV's columns name their units (``t_s``,
+``x_nm`` / ``x`` for unitless scenarios, ...).  In the JSON an unbounded value is the string
+``"inf"`` (never null: null means "not defined", e.g. no arrival yet).
 """
 
 from __future__ import annotations
@@ -28,7 +35,8 @@ def _fail(message: str) -> int:
 
 
 class ProgressBar:
-    """A one-line bar on stderr, redrawn at most 10 times a second (silent when not a terminal)."""
+    """A one-line bar on stderr, redrawn at most 10 times a second (silent when not a terminal or with
+    --no-progress): ``[#####.....]  42.0%  t=   756.0 s of 1800 s``."""
 
     def __init__(self, total: float, stream: TextIO | None = None, enabled: bool = True):
         self.total, self.stream = total, stream if stream is not None else sys.stderr
@@ -41,12 +49,13 @@ class ProgressBar:
         self.last = time.monotonic()
         fraction = min(1.0, now / end) if end > 0 else 1.0
         filled = int(30 * fraction)
-        self.stream.write(f"\r[{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:5.1f}%  t={now:8.1f} s")
+        self.stream.write(f"\r[{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:5.1f}%  t={now:8.1f} s "
+                          f"of {self.total:g} s")
         self.stream.flush()
 
     def close(self) -> None:
         if self.enabled:
-            self.stream.write("\r" + " " * 60 + "\r")
+            self.stream.write("\r" + " " * 72 + "\r")
             self.stream.flush()
 
 
@@ -68,42 +77,58 @@ def _percent(share: float | None) -> str:
     return "-" if share is None else f"{100.0 * share:.1f}"
 
 
+def _demand(value: Any) -> str:
+    """The largest speed the NF law asked for, as a multiple of the aircraft's desired speed u_d."""
+    if value in ("inf", math.inf):
+        return "inf (unbounded: the law's speed had no finite limit at some step)"
+    return _fmt(value, ".3g")
+
+
 def summary_rows(result: dict[str, Any], units: Units) -> list[tuple[str, Any]]:
     """The summary table's (name with unit, value) rows."""
     length = units.length_name
     rate_unit = result.get("speed_change_unit") or f"{units.speed_name}/s"
     return [
         ("scenario", result["scenario"]),
-        ("aircraft (controlled)", f"{result['aircraft_count']} ({result['controlled_count']})"),
+        ("aircraft (of them NF-controlled)", f"{result['aircraft_count']} ({result['controlled_count']})"),
         ("LoS with a controlled aircraft [onsets]", result["los_controlled"]),
         ("LoS between class-0 only [onsets]", result["los_uncontrolled"]),
         ("LoS encounters: controlled-controlled, controlled-class 0",
          f"{result['encounters_controlled_controlled']}, {result['encounters_controlled_class0']}"),
         (f"deepest intrusion [{length}]", _fmt(result["deepest_intrusion"], ".3f")),
         (f"min clearance [{length}]", _fmt(result["min_clearance"], ".3f")),
-        ("arrivals", f"{result['arrivals']} / {result['controlled_count']} controlled"),
-        ("worst arrival / bound", _fmt(result["worst_arrival_ratio"], ".3f")),
+        ("arrivals [aircraft]", f"{result['arrivals']} of {result['controlled_count']} controlled"),
+        ("worst arrival time / its bound [ratio]", _fmt(result["worst_arrival_ratio"], ".3f")),
         ("progress: median, mean [x u_d]", _pair(result["progress_median"], result["progress_mean"], ".3f")),
-        ("stretch flown/direct: median, p95", _pair(result["stretch_median"], result["stretch_p95"], ".3f")),
+        ("stretch: median, p95 [flown / direct length]", _pair(result["stretch_median"], result["stretch_p95"], ".3f")),
         ("delay vs direct flight: median, max [s]", _pair(result["delay_median"], result["delay_max"], ".1f")),
         (f"speed change |du/dt|: p50, p99 [{rate_unit}]",
          _pair(result["speed_change_p50"], result["speed_change_p99"], ".3g")),
         (f"speed change |du/dt|: max [{rate_unit}]", _fmt(result["speed_change_max"], ".3g")),
         ("steps at a bound [%]", _percent(result["at_bound_share"])),
-        ("limited steps (aircraft)", f"{result['limited_steps']} ({result['limited_aircraft']})"),
-        ("max speed demand / u_d", _fmt(result["max_speed_demand"], ".3g")),
-        ("still flying (not arrived)", result["still_flying"]),
-        ("stalled (found stalled at least once)", result["stalled"]),
-        ("past their bound", result["past_bound"]),
-        ("boundary violations", result["boundary_violations"]),
+        ("limited steps [aircraft-steps] (aircraft)", f"{result['limited_steps']} ({result['limited_aircraft']})"),
+        ("max speed demand [x u_d] (see notes)", _demand(result["max_speed_demand"])),
+        ("still flying at the end [aircraft]", result["still_flying"]),
+        ("stalled at least once [aircraft]", result["stalled"]),
+        ("past their time bound, still flying [aircraft]", result["past_bound"]),
+        ("boundary violations [onsets]", result["boundary_violations"]),
         ("right of way gave way (last resort) [pair-steps]", result["last_resort_pair_steps"]),
         ("simulated time [s]", _fmt(result["time"], ".1f")),
         ("wall time [s]", _fmt(result.get("wall_time"), ".2f")),
-        ("real-time factor", _fmt(result.get("real_time_factor"), ".1f")),
+        ("real-time factor [sim s per wall s]", _fmt(result.get("real_time_factor"), ".1f")),
     ]
 
 
 AIRCRAFT_LINES = 60   # per-aircraft lines printed (the rest is in --json)
+NOTES = [
+    "notes:",
+    "  still flying: NF-controlled aircraft not arrived when the duration ended (not a fault by itself);",
+    "    stalled: found making no progress toward its fix at some point (an orbit, a deadlock).",
+    "  max speed demand: the largest speed the navigation-function law asked for, / the aircraft's",
+    "    desired speed u_d, before the envelope's speed limit (large near a conflict: the limit binds).",
+    "  limited steps: steps in which a speed or turn-rate limit clipped the law's command.",
+    "  boundary violations: an NF-controlled aircraft's disc crossing the sector edge.",
+]
 
 
 def print_summary(result: dict[str, Any], units: Units, stream: TextIO | None = None) -> None:
@@ -113,18 +138,45 @@ def print_summary(result: dict[str, Any], units: Units, stream: TextIO | None = 
     width = max(len(name) for name, _ in rows)
     for name, value in rows:
         print(f"{name:<{width}}  {value}", file=stream)
+    for line in NOTES:
+        print(line, file=stream)
     print(file=stream)
     length = units.length_name
     print(f"{'callsign':<10} {'class':>5} {'mode':<15} {'arrived':>8} {'t_arr[s]':>9} {'bound[s]':>9} "
-          f"{'min_clr[' + length + ']':>12} {'limited':>8} {'max_dev[' + length + ']':>12} "
-          f"{'flown[' + length + ']':>10} {'progress':>8} {'stretch':>8}", file=stream)
+          f"{'min_clr[' + length + ']':>12} {'limited[steps]':>14} {'max_dev[' + length + ']':>12} "
+          f"{'flown[' + length + ']':>10} {'progress[x u_d]':>15} {'stretch[ratio]':>14} {'demand[x u_d]':>13}",
+          file=stream)
     for a in result["aircraft"][:AIRCRAFT_LINES]:
         print(f"{a['callsign']:<10} {a['priority']:>5} {a['mode']:<15} {str(a['arrived']):>8} "
               f"{_fmt(a['arrival_time'], '.1f'):>9} {_fmt(a['bound'], '.0f'):>9} {_fmt(a['min_clearance'], '.2f'):>12} "
-              f"{a['limited_steps']:>8} {a['max_deviation']:>12.2f} {_fmt(a['path_length'], '.1f'):>10} "
-              f"{_fmt(a['progress'], '.3f'):>8} {_fmt(a['stretch'], '.3f'):>8}", file=stream)
+              f"{a['limited_steps']:>14} {a['max_deviation']:>12.2f} {_fmt(a['path_length'], '.1f'):>10} "
+              f"{_fmt(a['progress'], '.3f'):>15} {_fmt(a['stretch'], '.3f'):>14} "
+              f"{_fmt(a.get('max_speed_demand'), '.3g'):>13}", file=stream)
     if len(result["aircraft"]) > AIRCRAFT_LINES:
         print(f"... and {len(result['aircraft']) - AIRCRAFT_LINES} more (see --json)", file=stream)
+
+
+def json_ready(value: Any) -> Any:
+    """The summary as strict JSON: an infinite number as the string "inf" / "-inf" (unbounded, not
+    unknown), NaN as null (undefined), numpy scalars as Python numbers."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, dict):
+        return {key: json_ready(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(item) for item in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    return value
+
+
+def csv_header(units: Units) -> list[str]:
+    """The trajectory CSV's columns, each naming its unit: t_s, x_nm, heading_deg, speed_kt, ...
+    (a unitless scenario's lengths and speeds have none: x, y, speed)."""
+    length, speed = units.length_name, units.speed_name
+    suffix = (lambda unit: "" if unit in ("", "units", "units/s") else "_" + unit.replace("/", "_per_"))
+    return ["t_s", "callsign", f"x{suffix(length)}", f"y{suffix(length)}", "heading_deg", f"speed{suffix(speed)}",
+            "priority", "mode"]
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -156,7 +208,7 @@ def run_command(args: argparse.Namespace) -> int:
         except OSError as error:
             return _fail(f"--csv: cannot write {args.csv_out}: {error}")
         writer = csv.writer(csv_file)
-        writer.writerow(["t", "callsign", "x", "y", "heading", "speed", "priority", "mode"])
+        writer.writerow(csv_header(units))
 
     def record() -> None:
         w = sim.world
@@ -223,7 +275,7 @@ def run_command(args: argparse.Namespace) -> int:
     if args.json_out:
         try:
             with open(args.json_out, "w", encoding="utf-8") as handle:
-                json.dump(result, handle, indent=2)
+                json.dump(json_ready(result), handle, indent=2, allow_nan=False)
         except OSError as error:
             return _fail(f"--json: cannot write {args.json_out}: {error}")
     return 0

@@ -27,6 +27,7 @@ from .security import (AccessPolicy, TokenRedactingFilter, build_policy, check_t
                        origins_of)
 from .run_store import RunStore, StoreError, store_path
 from .service import FieldError, SimulationService, check_speed
+from .viewer_api import install_viewer_link
 
 logger = logging.getLogger("nfatc.serve")
 GRACEFUL_SHUTDOWN_S = 1
@@ -178,6 +179,7 @@ def serve_command(args: argparse.Namespace) -> int:
                 *policy.allowed_origins, *origins_of(viewer_host, viewer.port)]})
         app = create_app(service, viewer_port=getattr(viewer, "port", None) if viewer is not None else None,
                          policy=policy, max_body=int(args.max_body_mb * 1024 * 1024))
+        install_viewer_link(app, viewer)       # the console <-> viewer link (ahead of the /api fallback)
         config = uvicorn.Config(app, host=args.host, port=args.port, log_level="info", lifespan="off",
                                 timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
         server = uvicorn.Server(config)

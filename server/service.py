@@ -45,7 +45,7 @@ from .catalog import MAX_UPLOADS, ScenarioCatalog
 from .checkpoint_codec import CheckpointError, decode_simulation
 # the errors and helpers are re-exported: callers import them from here with the service
 from .errors import (ConflictError, FieldError, InjectedFault, NotFoundError, ServiceBusy,  # noqa: F401
-                     check_finite, check_priority, check_speed, resolve_change, validated)
+                     check_speed, resolve_change, validated)
 from .event_log import EVENT_CAPACITY, EventLog
 from .models import MAX_STEP_COUNT, AircraftPatch, SimulationPatch
 from .pacing import Pacer, RunnerStats, StepMeter  # noqa: F401
@@ -837,10 +837,44 @@ class SimulationService:
     def events(self, since: int = 0, type: str | None = None, limit: int = 100) -> list[dict[str, Any]]:
         return self._log.page(since, type, limit)[0]
 
-    def events_page(self, since: int = 0, type: str | None = None,
-                    limit: int = 100) -> tuple[list[dict[str, Any]], int]:
-        """Events after ``since`` (oldest first) and the ``since`` to ask with next."""
-        return self._log.page(since, type, limit)
+    def events_page(self, since: int = 0, type: str | None = None, limit: int = 100,
+                    before: int | None = None) -> tuple[list[dict[str, Any]], int]:
+        """Events after ``since`` (oldest first) and the ``since`` to ask with next.
+
+        ``type``: one event type or several, comma-separated.  ``before``: instead, the newest
+        ``limit`` events with seq < before (still oldest first: "load older" paging backwards from
+        the oldest event a client holds); the second value is then the largest seq returned (or
+        before - 1 when none), so ``since=`` of it continues forwards.
+        """
+        kinds = {kind.strip() for kind in (type or "").split(",") if kind.strip()} or None
+        log = self._log
+        if before is None and (kinds is None or len(kinds) == 1):
+            return log.page(since, None if kinds is None else next(iter(kinds)), limit)
+        found: list[dict[str, Any]] = []
+        if before is None:                      # several types: read forwards until limit match
+            cursor = since
+            while True:
+                page, next_since = log.page(cursor, None, max(limit, 1000))
+                for event in page:
+                    if event["type"] in kinds:
+                        found.append(event)
+                        if len(found) >= limit:
+                            return found, int(event["seq"])
+                if not page or next_since <= cursor:
+                    return found, next_since
+                cursor = next_since
+        # backwards from before: windows (start, end] of seq, doubling until limit match or the start
+        end, window = min(int(before) - 1, log.last_seq), max(limit, 64)
+        while end > 0:
+            start = max(0, end - window)
+            page, _ = log.page(start, None, end - start)
+            found = [event for event in page if event["seq"] <= end
+                     and (kinds is None or event["type"] in kinds)] + found
+            if len(found) >= limit or start == 0 or not page:
+                break
+            end, window = start, window * 2
+        found = found[-limit:]
+        return found, int(found[-1]["seq"]) if found else max(0, int(before) - 1)
 
     def list_scenarios(self) -> list[str]:
         return self.catalog.names()
@@ -891,8 +925,12 @@ class SimulationService:
             time.monotonic() - stats.last_clamp < 2.0
             or (achieved is not None and stats.window >= 1.5 and achieved < 0.8 * speed)))
         params = snapshot.params
+        flying = (snapshot.status == "active") & np.isin(snapshot.mode, ("normal", "emergency"))
         return {
             **self._summary(snapshot),
+            # the run is complete when no aircraft is flying to a fix any more (all arrived, exited,
+            # left or removed); the clock goes on until paused
+            "complete": not bool(flying.any()),
             "version": snapshot.version, "dt": snapshot.dt, "units": snapshot.units,
             "duration": float(self._scenario.duration),
             "sector_radius": snapshot.sector_radius, "sensing_range": snapshot.sensing_radius,

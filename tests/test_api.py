@@ -437,3 +437,99 @@ def wait_until(condition, timeout: float = 20.0) -> None:
         if time.monotonic() > deadline:
             pytest.fail("condition not reached in time")
         time.sleep(0.01)
+
+
+# ---------------------------------------------------------------------------- console source, events paging, stream events
+CONSOLE = {"content-type": "application/json", "X-NFATC-Source": "console"}
+
+
+def test_commands_name_their_source(client: TestClient) -> None:
+    """X-NFATC-Source: console is recorded as the source of the command's events; any other value
+    (or none) is "api"."""
+    assert client.patch("/api/aircraft/A5", json={"priority": 3}, headers=CONSOLE).status_code == 200
+    assert client.patch("/api/aircraft/A4", json={"priority": 3},
+                        headers={**JSON, "X-NFATC-Source": "viewer"}).status_code == 200
+    assert client.patch("/api/aircraft/A3", json={"priority": 3}).status_code == 200
+    changes = client.get("/api/events", params={"type": "priority_change"}).json()["events"]
+    assert [(e["callsign"], e["source"]) for e in changes] == [("A5", "console"), ("A4", "api"), ("A3", "api")]
+    assert client.post("/api/simulation/reset", headers=CONSOLE).json()["step"] == 0
+    assert client.get("/api/events", params={"type": "reset"}).json()["events"][-1]["source"] == "console"
+    header = client.get("/openapi.json").json()["paths"]["/api/aircraft/{callsign}"]["patch"]["parameters"]
+    assert any(p["name"] == "X-NFATC-Source" and p["in"] == "header" for p in header)
+
+
+def test_events_before_and_several_types(client: TestClient) -> None:
+    for priority in (3, 4, 5, 6):
+        client.patch("/api/aircraft/A5", json={"priority": priority})
+    client.post("/api/simulation/reset")
+    everything = client.get("/api/events", params={"limit": 1000}).json()["events"]
+    seqs = [e["seq"] for e in everything]
+    assert [e["type"] for e in everything] == ["scenario_loaded"] + ["priority_change"] * 4 + ["reset"]
+    # the newest two before the last event, oldest first; next_since = the largest returned
+    page = client.get("/api/events", params={"before": seqs[-1], "limit": 2}).json()
+    assert [e["seq"] for e in page["events"]] == seqs[-3:-1] and page["next_since"] == seqs[-2]
+    older = client.get("/api/events", params={"before": page["events"][0]["seq"], "limit": 10}).json()
+    assert [e["seq"] for e in older["events"]] == seqs[:-3]
+    assert client.get("/api/events", params={"before": 1}).json() == {"events": [], "next_since": 0}
+    markers = client.get("/api/events", params={"type": "scenario_loaded,reset", "before": 2**53 - 1,
+                                                "limit": 1}).json()["events"]
+    assert [e["type"] for e in markers] == ["reset"]
+    both = client.get("/api/events", params={"type": "reset, scenario_loaded"}).json()["events"]
+    assert [e["type"] for e in both] == ["scenario_loaded", "reset"]
+    for params in ({"before": 0}, {"before": 2**53}, {"since": 2**53}):
+        assert client.get("/api/events", params=params).status_code == 422
+    query = {p["name"]: p for p in client.get("/openapi.json").json()["paths"]["/api/events"]["get"]["parameters"]}
+    assert query["before"]["schema"]["anyOf"][0]["minimum"] == 1
+
+
+def test_stream_sends_events_and_detail(client: TestClient) -> None:
+    client.patch("/api/aircraft/A5", json={"priority": 3})
+    with client.websocket_connect("/api/stream?events=true&detail=true") as socket:
+        backlog = socket.receive_json()            # the present run's events first
+        assert backlog["type"] == "events" and backlog["backlog"] is True and backlog["older"] is False
+        assert [e["type"] for e in backlog["events"]] == ["scenario_loaded", "priority_change"]
+        assert backlog["next_since"] == backlog["events"][-1]["seq"] == backlog["run_start"] + 1
+        frame = socket.receive_json()
+        assert frame["type"] == "snapshot" and frame["complete"] is False
+        assert len(frame["phi"]) == len(frame["time_left"]) == len(frame["callsign"]) == 5
+        assert frame["metrics"]["arrivals"] == 0 and frame["counts"]["by_status"]["active"] == 5
+        client.post("/api/simulation/reset", headers=CONSOLE)
+        seen: list[dict[str, Any]] = []
+        while not any(e["type"] == "reset" for e in seen):
+            frame = socket.receive_json()
+            if frame["type"] == "events":
+                seen += frame["events"]
+                assert frame["next_since"] == frame["events"][-1]["seq"]
+        assert seen[-1]["source"] == "console"
+    # a client after the reset starts at it (the earlier run's events are not replayed)
+    with client.websocket_connect("/api/stream?events=true") as socket:
+        assert [e["type"] for e in socket.receive_json()["events"]] == ["reset"]
+    with client.websocket_connect("/api/stream?events=true&since=0") as socket:
+        first = socket.receive_json()
+        assert first["type"] == "snapshot"
+        assert [e["type"] for e in socket.receive_json()["events"]][:1] == ["scenario_loaded"]
+
+
+def test_run_complete_when_no_aircraft_flies(client: TestClient) -> None:
+    assert client.get("/api/simulation").json()["complete"] is False
+    for callsign in ("A1", "A2", "A3", "A4"):
+        assert client.delete(f"/api/aircraft/{callsign}").status_code == 200
+    assert client.get("/api/simulation").json()["complete"] is False
+    assert client.delete("/api/aircraft/A5", headers=CONSOLE).status_code == 200
+    state = client.get("/api/simulation").json()
+    assert state["complete"] is True and state["aircraft"] == 0
+    removed = client.get("/api/events", params={"type": "removed"}).json()["events"]
+    assert [e["source"] for e in removed] == ["api"] * 4 + ["console"]
+
+
+def test_docs_work_offline(client: TestClient) -> None:
+    """/docs and /redoc load Swagger UI and ReDoc from this server, not from a CDN."""
+    for path in ("/docs", "/redoc"):
+        page = client.get(path)
+        assert page.status_code == 200
+        sources = [part.split('"')[0] for part in page.text.split('src="')[1:]] + \
+                  [part.split('"')[0] for part in page.text.split('href="')[1:]]
+        assert sources and all(src.startswith("/") for src in sources), sources
+        for src in sources:
+            asset = client.get(src)
+            assert asset.status_code == 200 and len(asset.content) > 1000, src

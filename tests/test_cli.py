@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from server.cli import main
@@ -25,7 +26,7 @@ def test_run_writes_summary_json_and_csv(tmp_path, capsys):
         assert key in entry
     assert entry["arrived"] is True and entry["arrival_time"] < entry["bound"]
     lines = traj.read_text().splitlines()
-    assert lines[0].startswith("t,callsign,x,y,heading,speed")
+    assert lines[0] == "t_s,callsign,x,y,heading_deg,speed,priority,mode"       # unitless scenario: no length unit
     assert len(lines) > 4000 * 5 // 2
 
 
@@ -61,3 +62,54 @@ def test_figures_are_written(tmp_path):
     assert {"shapes.png", "phi_cut.png", "phi_map.png", "stream_crossing.png",
             "stream_crossing_emergency.png"} <= set(pngs)
     assert all((tmp_path / name).stat().st_size > 10_000 for name in pngs)
+
+
+def test_run_table_names_units_and_explains_its_rows(tmp_path, capsys):
+    traj = tmp_path / "traj.csv"
+    assert main(["run", "emergency_reassign", "--duration", "60", "--no-progress", "--csv", str(traj)]) == 0
+    text = capsys.readouterr().out
+    assert traj.read_text().splitlines()[0] == "t_s,callsign,x_nm,y_nm,heading_deg,speed_kt,priority,mode"
+    for row in ("still flying at the end [aircraft]", "stalled at least once [aircraft]",
+                "boundary violations [onsets]", "max speed demand [x u_d]", "min clearance [nm]",
+                "real-time factor [sim s per wall s]"):
+        assert row in text, row
+    assert "notes:" in text and "before the envelope's speed limit" in text
+    header = next(line for line in text.splitlines() if line.startswith("callsign"))
+    for column in ("t_arr[s]", "bound[s]", "min_clr[nm]", "limited[steps]", "progress[x u_d]", "demand[x u_d]"):
+        assert column in header, column
+
+
+def test_summary_json_writes_unbounded_as_inf_and_undefined_as_null():
+    from server.run_cli import json_ready
+
+    out = json_ready({"max_speed_demand": float("inf"), "delay": float("nan"), "n": np.int64(3),
+                      "aircraft": [{"max_speed_demand": -float("inf")}]})
+    assert json.loads(json.dumps(out, allow_nan=False)) == {"max_speed_demand": "inf", "delay": None, "n": 3,
+                                                            "aircraft": [{"max_speed_demand": "-inf"}]}
+
+
+def test_progress_bar_shows_share_and_sim_time():
+    import io
+
+    from server.run_cli import ProgressBar
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    stream = Terminal()
+    bar = ProgressBar(120.0, stream=stream)
+    bar(30.0, 120.0)
+    assert "25.0%" in stream.getvalue() and "t=    30.0 s of 120 s" in stream.getvalue()
+    quiet = Terminal()
+    ProgressBar(120.0, stream=quiet, enabled=False)(30.0, 120.0)       # --no-progress
+    assert quiet.getvalue() == ""
+
+
+def test_trajectory_figures_explain_their_marks(tmp_path):
+    from server.figures import _colours, trajectories
+    from nav_core.state import Mode
+
+    colours = _colours(np.array([1, 1, 1, 1, 2, 0]), np.array([Mode.NORMAL] * 5 + [Mode.OBSTACLE]))
+    assert len(set(colours[:4])) == 4 and colours[5] != colours[0]        # a stream is not one colour
+    assert trajectories(tmp_path, "three_obstacles").stat().st_size > 10_000

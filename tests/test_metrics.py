@@ -217,7 +217,7 @@ def test_an_infinite_speed_demand_is_reported_as_inf():
     assert Metrics.model_validate(api).max_speed_demand == "inf"
     out = io.StringIO()
     print_summary(result, Units("unitless"), out)
-    assert any(line.startswith("max speed demand / u_d") and line.split()[-1] == "inf"
+    assert any(line.startswith("max speed demand [x u_d]") and " inf (unbounded" in line
                for line in out.getvalue().splitlines())
 
 
@@ -226,13 +226,13 @@ def test_cli_table_shows_the_new_rows_with_units(tmp_path, capsys):
     assert main(["run", "sector_random_50", "--duration", "120", "--dt", "2", "--json", str(out)]) == 0
     text = capsys.readouterr().out
     for row in ("LoS with a controlled aircraft [onsets]", "LoS encounters: controlled-controlled, controlled-class 0",
-                "deepest intrusion [nm]", "progress: median, mean [x u_d]", "stretch flown/direct: median, p95",
+                "deepest intrusion [nm]", "progress: median, mean [x u_d]", "stretch: median, p95 [flown / direct length]",
                 "delay vs direct flight: median, max [s]", "speed change |du/dt|: p50, p99 [kt/s]",
-                "steps at a bound [%]", "still flying (not arrived)", "stalled (found stalled at least once)",
-                "boundary violations"):
+                "steps at a bound [%]", "still flying at the end [aircraft]", "stalled at least once [aircraft]",
+                "boundary violations [onsets]"):
         assert row in text, row
     header = next(line for line in text.splitlines() if line.startswith("callsign"))
-    for column in ("t_arr[s]", "min_clr[nm]", "flown[nm]", "progress", "stretch"):
+    for column in ("t_arr[s]", "min_clr[nm]", "flown[nm]", "progress[x u_d]", "stretch[ratio]"):
         assert column in header
     result = json.loads(out.read_text())
     assert result["speed_change_unit"] == "kt/s" and result["still_flying"] == result["stuck"]

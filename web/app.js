@@ -1,9 +1,27 @@
 /* NF-ATC operator console (static, no build step).
  *
- * Polls the REST API: /api/aircraft (~2 Hz), /api/simulation (~1 Hz), /api/events?since= (~1 Hz);
- * sends operator commands (PATCH /api/aircraft/{cs}, simulation controls).  Every API error is
- * shown in #error-banner with the server's message (and the offending field of a 422), never
- * swallowed.  The 3D viewer (viser, its own port from GET /api/viewer) is embedded as an iframe.
+ * One picture at a time: the live view (status bar, traffic table, counts) is drawn from one
+ * snapshot frame of the websocket /api/stream?detail=true&events=true (time, rows, counts, LoS,
+ * arrivals and "complete" of the same instant), so its numbers always agree.  The same socket
+ * pushes every event as it is logged, so the events feed keeps up at any speed.  When the socket is
+ * not open (a read-only console whose server requires the token for it, or the server is away) the
+ * console polls /api/simulation + /api/aircraft together and /api/events?since= instead.
+ * GET /api/simulation is polled (1 Hz) in any case for the run settings (speed, scenario, errors).
+ *
+ * Formats, everywhere in the console: times in seconds ("106.0 s", "3539 s"; the To-bound column
+ * says [s] in its header), speeds and lengths in the scenario's units (named in the headers), counts
+ * of aircraft = rows in the sector (active or holding, obstacles included), "flying" = of them
+ * those flying to a fix.
+ *
+ * Events feed: starts at the present (the newest events of the run loaded now, "Load older" pages
+ * back to the run's start); cleared when a scenario is loaded or reset (a marker row says so);
+ * type filters (LoS, class changes and emergencies, arrivals, errors, limits, other); limit_binding
+ * events are hidden by default and, when shown, aggregated to one row per aircraft.
+ *
+ * Commands carry X-NFATC-Source: console (logged as "by console") and, when the console has one,
+ * the operator token (X-NFATC-Token).  Every API error is shown in #error-banner as what failed,
+ * the server's field and message and the status code; never swallowed, never raw HTTP text.
+ * Keys: Space start/pause, S step, + / - speed, Esc deselect.
  *
  * Access: every command is JSON (content-type: application/json, which a cross-site form cannot
  * send) and carries the operator token in X-NFATC-Token when the console has one.  The token comes
@@ -11,38 +29,75 @@
  * operator, who types it into the "Operator token" box; it is kept in sessionStorage (this tab only).
  * Reads never need it.  A 401 says so in the banner and opens the token box.
  *
+ * The 3D viewer (viser, its own port from GET /api/viewer) is embedded as an iframe; a row click
+ * selects the aircraft there too (window.nfatcViewerLink, web/viewer_link.js, when present) and a
+ * pick in the viewer selects its row here.
+ *
  * Recorded runs ("Runs" button): the list of GET /api/runs; opening one shows its summary, its
  * audit trail (/commands: who changed what, when), its events, export links (CSV / Parquet) and a
  * 2D playback on a <canvas>, fed from /trajectories in windows of sim time (a window is fetched
  * ahead of the playhead, frames well behind it are dropped) and interpolated between the 1 Hz
- * samples.  The live view keeps polling underneath.
+ * samples.  The live view keeps going underneath.
  */
 "use strict";
 
-const AIRCRAFT_MS = 500;
-const SIM_MS = 1000;
-const EVENTS_MS = 1000;
-const MAX_ROWS = 500;        // rows drawn at once (filter to narrow bigger worlds)
-const MAX_EVENTS = 300;
+const SIM_MS = 1000;             // GET /api/simulation (settings; the numbers come with the frames)
+const POLL_MS = 700;             // the polling fallback, while the stream is not open
+const STREAM_HZ = 5;
+const STREAM_RETRY_MS = 2000;
+const MAX_ROWS = 500;            // rows drawn at once (filter to narrow bigger worlds)
+const MAX_EVENTS_SHOWN = 300;    // rows of the events list
+const MAX_EVENTS_KEPT = 50000;   // events of the current run kept in memory (the filters look through them)
+const EVENT_PAGE = 500;          // "Load older" page
+const EVENT_SEQ_MAX = 2 ** 53 - 1;
+const MAX_STEP_COUNT = 10000;
 const CLASS_CHOICES = [0, 1, 2, 3, 4, 5];
+const SPEED_CHOICES = ["0.1", "0.25", "0.5", "1", "2", "5", "10", "50", "max"];
 const TOKEN_KEY = "nfatc-token";              // sessionStorage key of the token the operator typed
+const SOURCE_HEADER = "X-NFATC-Source";
+const RUN_MARKERS = new Set(["scenario_loaded", "reset", "resumed"]);
+const EVENT_GROUPS = [          // [key, label, types (null: everything not in another group), shown by default]
+  ["los", "LoS", ["loss_of_separation"], true],
+  ["class", "class / emergency", ["priority_change"], true],
+  ["arrivals", "arrivals", ["arrival", "exit", "left_sector"], true],
+  ["errors", "errors", ["error", "boundary_violation", "past_bound", "stall"], true],
+  ["limits", "limits", ["limit_binding"], false],
+  ["other", "other", null, true],
+];
+const GROUP_OF_TYPE = new Map(EVENT_GROUPS.flatMap(([key, , types]) => (types || []).map((t) => [t, key])));
 
 const $ = (id) => document.getElementById(id);
 
 const state = {
   aircraft: [],
+  frame: null,               // the picture on screen: {time, running, rows..., counts, metrics, complete}
   sortKey: "callsign",
   sortDir: 1,
   filter: "",
   rows: new Map(),           // callsign -> <tr>
   pending: new Set(),        // callsigns with a PATCH in flight
-  eventsSince: 0,
-  eventCount: 0,
+  selected: null,
   speedUnit: "",
   lengthUnit: "",
   errorTimer: null,
   serverSpeed: null,
   serverScenario: null,
+  sim: null,                 // the last GET /api/simulation
+  link: "connecting",        // connecting | stream | polling | offline
+  socket: null,
+  renderQueued: false,
+};
+
+const feed = {
+  events: [],                // the current run's events held here, oldest first
+  limits: new Map(),         // callsign -> {count, last}: limit_binding aggregated per aircraft
+  since: null,               // polling: the next ?since=
+  runStart: null,            // seq of the run's marker (scenario_loaded / reset / resumed)
+  older: false,              // there are events of this run before feed.events[0]
+  shown: new Set(EVENT_GROUPS.filter((g) => g[3]).map((g) => g[0])),
+  counts: new Map(),         // group -> events of this run held
+  skipped: 0,
+  renderQueued: false,
 };
 
 // ------------------------------------------------------------------ operator access
@@ -87,7 +142,10 @@ function useToken(token) {
   storeToken(access.typedToken);
   $("token-input").value = "";
   renderAccess();
-  if (access.typedToken) hideError();
+  if (access.typedToken) {
+    hideError();
+    if (state.link !== "stream") openStream();      // the stream may need the token
+  }
 }
 
 /** A 401: the token is missing or wrong; forget a typed one and ask for it. */
@@ -113,16 +171,22 @@ function fieldOf(loc) {
   return parts.map((p, i) => (typeof p === "number" ? `[${p}]` : (i ? "." : "") + p)).join("");
 }
 
-/** The human message of an error body: FastAPI validation lists, {field, message}, {detail: str} ... */
-function describeError(body, status) {
-  if (body == null || body === "") return `HTTP ${status}`;
-  if (typeof body === "string") return body;
+const STATUS_WORDS = {
+  400: "bad request", 401: "operator token needed", 403: "not allowed", 404: "not found", 405: "method not allowed",
+  409: "conflict", 413: "too large", 415: "not JSON", 422: "invalid value", 500: "server error",
+  502: "bad gateway", 503: "busy", 504: "gateway timeout",
+};
+
+/** The server's "field: message" list of an error body ({detail: [{field, message}]} and relatives);
+ *  null when the body says nothing readable (an HTML error page, empty): raw text is never shown. */
+function describeError(body) {
+  if (body == null || body === "" || typeof body === "string") return null;
   const one = (item) => {
     if (item == null) return "";
     if (typeof item === "string") return item;
     const field = item.field ?? fieldOf(item.loc);
     const msg = item.message ?? item.msg ?? item.detail ?? item.error ?? "";
-    return field ? `${field}: ${msg}` : String(msg || JSON.stringify(item));
+    return field ? `${field}: ${msg}` : String(msg || "");
   };
   const list = body.problems ?? body.errors;
   if (Array.isArray(list) && list.length) return list.map(one).join("; ");
@@ -130,41 +194,56 @@ function describeError(body, status) {
   if (body.detail && typeof body.detail === "object") {
     const inner = body.detail.problems ?? body.detail.errors;
     if (Array.isArray(inner) && inner.length) return inner.map(one).join("; ");
-    return one(body.detail);
+    return one(body.detail) || null;
   }
   if (typeof body.detail === "string") return body.field ? `${body.field}: ${body.detail}` : body.detail;
-  if (body.field || body.message || body.error) return one(body);
-  return JSON.stringify(body);
+  if (body.field || body.message || body.error) return one(body) || null;
+  return null;
 }
 
-async function api(method, path, body) {
+/** What a request does, in words, for the error banner when the caller gives no label. */
+function requestLabel(method, path) {
+  const what = path.replace(/^\/api\//, "").replace(/\?.*$/, "").replace(/\//g, " ");
+  const verb = { GET: "Reading", POST: "Sending", PATCH: "Changing", DELETE: "Removing" }[method] || method;
+  return `${verb} ${what}`;
+}
+
+/** One API call; an error becomes an ApiError whose message is "<label> refused (<status> <words>):
+ *  <field>: <message>" with the server's own field and message. */
+async function api(method, path, body, label) {
   const init = { method, headers: {} };
   const command = method !== "GET" && method !== "HEAD";
   if (command || body !== undefined) init.headers["Content-Type"] = "application/json";
+  if (command) init.headers[SOURCE_HEADER] = "console";
   if (command && access.token) init.headers["X-NFATC-Token"] = access.token;
   if (body !== undefined) init.body = JSON.stringify(body);
+  const what = label || requestLabel(method, path);
   let response;
   try {
     response = await fetch(path, init);
   } catch (err) {
-    throw new ApiError(0, `${method} ${path}: server unreachable (${err.message || err})`, null);
+    noteLink(false);
+    throw new ApiError(0, `${what} failed: the server does not answer (stopped, or the network is down)`, null);
   }
+  noteLink(true);
   const text = await response.text();
-  let data = text;
-  try { data = text ? JSON.parse(text) : null; } catch (_) { /* plain text */ }
+  let data = null;
+  try { data = text ? JSON.parse(text) : null; } catch (_) { data = null; /* not JSON: never shown raw */ }
+  if (response.ok) return data;
+  const words = STATUS_WORDS[response.status] || (response.status >= 500 ? "server error" : "refused");
+  const said = describeError(data) || `the server gave no reason${response.statusText ? ` (${response.statusText})` : ""}`;
+  const verb = response.status >= 500 && response.status !== 503 ? "failed" : "refused";
+  let message = `${what} ${verb} (${response.status} ${words}): ${said}`;
   if (response.status === 401) {
     tokenRefused();
-    throw new ApiError(401, `${method} ${path} → 401: ${describeError(data, 401)}. Enter the operator token `
-      + "(top right) to change the simulation; reading works without it.", data);
+    message += ". Enter the operator token (top right) to change the simulation; reading works without it.";
   }
-  if (!response.ok) {
-    throw new ApiError(response.status, `${method} ${path} → ${response.status}: ${describeError(data, response.status)}`, data);
-  }
-  return data;
+  throw new ApiError(response.status, message, data);
 }
 
-function showError(message) {
+function showError(message, kind = "error") {
   $("error-text").textContent = message;
+  $("error-banner").classList.toggle("info", kind === "info");
   $("error-banner").hidden = false;
   clearTimeout(state.errorTimer);
   state.errorTimer = setTimeout(hideError, 12000);
@@ -177,15 +256,27 @@ function hideError() {
 /** Run an operator action; its error goes to the banner. */
 async function act(fn) {
   try {
-    const out = await fn();
-    return out;
+    return await fn();
   } catch (err) {
     showError(err instanceof ApiError ? err.message : String(err && err.message ? err.message : err));
     return undefined;
   }
 }
 
-// ------------------------------------------------------------------ formatting
+/** The server answered (true) or did not (false): the status pill says "offline" while it does not. */
+function noteLink(up) {
+  if (!up) {
+    if (state.link !== "offline") {
+      state.link = "offline";
+      renderStatus();
+    }
+  } else if (state.link === "offline") {
+    state.link = state.socket && state.socket.readyState === WebSocket.OPEN ? "stream" : "polling";
+    renderStatus();
+  }
+}
+
+// ------------------------------------------------------------------ formatting (one format each, everywhere)
 function fmt(value, digits = 3) {
   if (value === null || value === undefined || value === "") return "–";
   const v = Number(value);
@@ -201,16 +292,22 @@ function fmtSpeed(value) {
   return Math.abs(v) >= 100 ? v.toFixed(0) : v.toFixed(2);
 }
 
-function fmtTime(seconds) {
-  if (seconds === null || seconds === undefined) return "–";
+/** Seconds as a number: one decimal under 100 s, whole seconds above ("42.5", "3539"). */
+function fmtSeconds(seconds) {
+  if (seconds === null || seconds === undefined || seconds === "") return "–";
   const v = Number(seconds);
   if (!Number.isFinite(v)) return "–";
-  const sign = v < 0 ? "-" : "";
-  const a = Math.abs(v);
-  if (a < 60) return `${sign}${a.toFixed(1)} s`;
-  const m = Math.floor(a / 60);
-  const s = Math.floor(a % 60).toString().padStart(2, "0");
-  return `${sign}${m}:${s}`;
+  return Math.abs(v) < 100 ? v.toFixed(1) : v.toFixed(0);
+}
+
+/** A time with its unit: "42.5 s", "3539 s" (sim time, time left, event times, run times). */
+function fmtTime(seconds) {
+  const text = fmtSeconds(seconds);
+  return text === "–" ? text : `${text} s`;
+}
+
+function withUnit(text, unit) {
+  return text === "–" || !unit ? text : `${text} ${unit}`;
 }
 
 function classChip(priority) {
@@ -258,7 +355,6 @@ function matches(a, filter) {
 function makeRow(a) {
   const tr = document.createElement("tr");
   tr.dataset.callsign = a.callsign;
-  tr.dataset.testid = "aircraft-row";
   tr.setAttribute("data-testid", "aircraft-row");
   const cells = {};
   for (const [name, cls] of [["cs", "cs"], ["cls", "cls"], ["mode", "mode"], ["status", "status"],
@@ -285,7 +381,7 @@ function makeRow(a) {
   select.addEventListener("change", () => {
     const raw = select.value;
     const n = Number(raw);
-    patchAircraft(a.callsign, { priority: raw !== "" && Number.isFinite(n) ? n : raw });
+    patchAircraft(a.callsign, { priority: raw !== "" && Number.isFinite(n) ? n : raw }, `Set class of ${a.callsign}`);
   });
   tdSel.appendChild(select);
   tr.appendChild(tdSel);
@@ -297,9 +393,14 @@ function makeRow(a) {
   button.setAttribute("data-testid", "emergency");
   button.textContent = "Emergency";
   button.title = `declare an emergency for ${a.callsign} (class 0, flies direct)`;
-  button.addEventListener("click", () => patchAircraft(a.callsign, { priority: 0, mode: "emergency" }));
+  button.addEventListener("click", () => patchAircraft(a.callsign, { priority: 0, mode: "emergency" },
+                                                        `Emergency for ${a.callsign}`));
   tdBtn.appendChild(button);
   tr.appendChild(tdBtn);
+  tr.addEventListener("click", (ev) => {
+    if (ev.target.closest("select, button")) return;
+    selectAircraft(a.callsign, { fromViewer: false });
+  });
 
   tr._cells = cells;
   tr._select = select;
@@ -333,7 +434,8 @@ function updateRow(tr, a) {
   const mode = String(a.mode ?? "");
   if (tr._last.mode !== mode) {
     tr._last.mode = mode;
-    tr._cells.mode.textContent = mode;
+    tr._cells.mode.textContent = mode.replace(/_/g, " ");
+    tr._cells.mode.title = mode;
     tr._cells.mode.className = `mode mode-${mode}`;
   }
   const button = tr.querySelector("button.emergency");
@@ -343,10 +445,11 @@ function updateRow(tr, a) {
   setText(tr, "speed", fmtSpeed(a.speed));
   setText(tr, "phi", fmt(a.phi, 3));
   const left = a.time_left;
-  setText(tr, "left", fmtTime(left));
-  tr._cells.left.classList.toggle("late", Number.isFinite(Number(left)) && left !== null && Number(left) < 0);
+  setText(tr, "left", fmtSeconds(left));
+  tr._cells.left.classList.toggle("late", left !== null && left !== undefined && Number(left) < 0);
   tr.classList.toggle("los", Boolean(a.in_los));
   tr.classList.toggle("holding", a.status === "holding");
+  tr.classList.toggle("selected", state.selected === a.callsign);
   tr.dataset.priority = String(p);
   tr.dataset.mode = mode;
 }
@@ -375,34 +478,181 @@ function renderTable() {
     previous = tr;
   }
   const total = state.aircraft.length;
-  $("row-count").textContent = shown.length === total ? `${total} aircraft` : `${shown.length} of ${total}`;
+  $("row-count").textContent = shown.length === total ? `${total} in sector` : `${shown.length} of ${total} in sector`;
   $("table-note").textContent = shown.length > MAX_ROWS
     ? `showing the first ${MAX_ROWS} of ${shown.length}: type in the filter to narrow` : "";
+  renderCommandBar();
 }
 
-async function patchAircraft(callsign, body) {
+async function patchAircraft(callsign, body, label) {
   state.pending.add(callsign);
   renderTable();
   try {
-    await api("PATCH", `/api/aircraft/${encodeURIComponent(callsign)}`, body);
+    await api("PATCH", `/api/aircraft/${encodeURIComponent(callsign)}`, body, label || `Change of ${callsign}`);
   } catch (err) {
     showError(err.message);
   } finally {
     state.pending.delete(callsign);
   }
-  await Promise.all([refreshAircraft(), refreshSimulation()]);
+  if (state.link !== "stream") await pollOnce();
+  else renderTable();
 }
 
-async function refreshAircraft() {
-  try {
-    state.aircraft = asList(await api("GET", "/api/aircraft"), "aircraft");
-    renderTable();
-  } catch (err) {
-    showError(err.message);
+// ------------------------------------------------------------------ the picture: one frame, all numbers
+/** Rows of a stream snapshot frame (detail=true) as the table's aircraft objects. */
+function rowsOfFrame(f) {
+  const rows = new Array(f.callsign.length);
+  for (let i = 0; i < rows.length; i += 1) {
+    rows[i] = { callsign: f.callsign[i], priority: f.priority[i], mode: f.mode[i], status: f.status[i],
+                speed: f.speed[i], phi: f.phi ? f.phi[i] : null, time_left: f.time_left ? f.time_left[i] : null,
+                in_los: f.in_los[i] };
+  }
+  return rows;
+}
+
+function flyingCount(rows) {
+  let n = 0;
+  for (const a of rows) if (a.status === "active" && (a.mode === "normal" || a.mode === "emergency")) n += 1;
+  return n;
+}
+
+/** Show one picture: the table, the status bar's time, counts and metrics, all of one instant. */
+function showFrame(frame) {
+  state.frame = frame;
+  state.aircraft = frame.rows;
+  if (!state.renderQueued) {
+    state.renderQueued = true;
+    requestAnimationFrame(() => {
+      state.renderQueued = false;
+      renderTable();
+      renderStatus();
+    });
   }
 }
 
-// ------------------------------------------------------------------ simulation
+function renderStatus() {
+  const f = state.frame;
+  const sim = state.sim || {};
+  const metrics = (f && f.metrics) || sim.metrics || {};
+  $("m-time").textContent = f ? fmtTime(f.time) : "–";
+  $("m-time").title = f ? `step ${f.step}` : "";
+  const st = $("m-state");
+  let pill = "–";
+  let title = "";
+  if (state.link === "offline") {
+    pill = "offline";
+    title = "the server does not answer: what is shown is the last picture received";
+  } else if (f) {
+    if (sim.error) pill = "error";
+    else if (f.complete) pill = "complete";
+    else pill = f.running ? "running" : "paused";
+    if (pill === "complete") {
+      title = `every aircraft has arrived, exited or left the sector; the clock ${f.running ? "still runs (Pause stops it)" : "is paused"}`;
+    } else if (pill === "error") title = String(sim.error);
+    else if (pill === "running" && sim.lagging) title = "running behind the requested speed";
+  }
+  st.textContent = pill;
+  st.className = `state ${pill}`;
+  st.title = title;
+  if (f) {
+    $("m-count").textContent = String(f.rows.length);
+    $("m-flying").textContent = String(flyingCount(f.rows));
+  }
+  const los = metrics.los_controlled;
+  $("m-los").textContent = los === undefined ? "–" : String(los);
+  $("m-los").className = Number(los) > 0 ? "bad" : "";
+  $("m-clearance").textContent = metrics.min_clearance == null ? "–" : withUnit(fmt(metrics.min_clearance, 3), state.lengthUnit);
+  $("m-arrivals").textContent = metrics.arrivals === undefined ? "–" : String(metrics.arrivals);
+}
+
+// ---- the stream
+function streamUrl() {
+  const scheme = location.protocol === "https:" ? "wss" : "ws";
+  const token = access.token ? `&token=${encodeURIComponent(access.token)}` : "";
+  // no since=: a (re)connected stream starts with the present run's newest events (its backlog)
+  return `${scheme}://${location.host}/api/stream?hz=${STREAM_HZ}&detail=true&events=true${token}`;
+}
+
+function openStream() {
+  if (state.socket && state.socket.readyState <= WebSocket.OPEN) {
+    if (state.socket.readyState === WebSocket.OPEN) return;
+    state.socket.onclose = null;
+    state.socket.close();
+  }
+  let socket;
+  try {
+    socket = new WebSocket(streamUrl());
+  } catch (_) {
+    setTimeout(openStream, STREAM_RETRY_MS);
+    return;
+  }
+  state.socket = socket;
+  let opened = false;
+  socket.onopen = () => {
+    opened = true;
+    state.link = "stream";
+    renderStatus();
+  };
+  socket.onmessage = (message) => {
+    let frame;
+    try { frame = JSON.parse(message.data); } catch (_) { return; }
+    if (frame.type === "snapshot") {
+      showFrame({ time: frame.time, step: frame.step, running: frame.running, rows: rowsOfFrame(frame),
+                  counts: frame.counts, metrics: frame.metrics, complete: frame.complete });
+    } else if (frame.type === "events") {
+      takeEvents(frame);
+    }
+  };
+  socket.onclose = () => {
+    if (state.socket !== socket) return;
+    state.socket = null;
+    if (state.link !== "offline") state.link = "polling";
+    renderStatus();
+    // a read-only console whose server wants the token for the stream polls instead, until a token is given
+    const refused = !opened && access.required && !access.token;
+    if (!refused) setTimeout(openStream, STREAM_RETRY_MS);
+  };
+}
+
+// ---- the polling fallback (while the stream is not open)
+async function pollOnce() {
+  let sim;
+  let aircraft;
+  try {
+    [aircraft, sim] = await Promise.all([api("GET", "/api/aircraft"), api("GET", "/api/simulation")]);
+  } catch (err) {
+    if (err.status !== 0) showError(err.message);
+    return;
+  }
+  takeSimulation(sim);
+  showFrame({ time: sim.time, step: sim.step, running: sim.running, rows: asList(aircraft, "aircraft"),
+              counts: sim.counts, metrics: sim.metrics, complete: Boolean(sim.complete) });
+  await pollEvents();
+}
+
+async function pollEvents() {
+  try {
+    if (feed.since === null) {                 // a new console starts at the present
+      const [marker, recent] = await Promise.all([
+        api("GET", `/api/events?before=${EVENT_SEQ_MAX}&limit=1&type=${[...RUN_MARKERS].join(",")}`),
+        api("GET", `/api/events?before=${EVENT_SEQ_MAX}&limit=200`)]);
+      const first = marker.events.length ? marker.events[0].seq : 0;
+      const events = recent.events.filter((e) => e.seq >= first);
+      takeEvents({ events, backlog: true, run_start: first || null, older: events.length > 0 && events[0].seq > first,
+                   next_since: recent.events.length ? recent.events[recent.events.length - 1].seq : 0 });
+      return;
+    }
+    for (let page = 0; page < 20; page += 1) {  // catch up: up to 20 pages a tick
+      const data = await api("GET", `/api/events?since=${feed.since}&limit=1000`);
+      takeEvents(data);
+      if (data.events.length < 1000) break;
+    }
+  } catch (err) {
+    if (err.status !== 0) showError(err.message);
+  }
+}
+
+// ------------------------------------------------------------------ simulation settings
 function setSelectValue(select, value) {
   if (document.activeElement === select) return;
   if (![...select.options].some((o) => o.value === value)) {
@@ -414,30 +664,16 @@ function setSelectValue(select, value) {
   select.value = value;
 }
 
-async function refreshSimulation() {
-  let sim;
-  try {
-    sim = await api("GET", "/api/simulation");
-  } catch (err) {
-    showError(err.message);
-    return;
-  }
+function takeSimulation(sim) {
   if (!sim) return;
-  const metrics = sim.metrics || {};
+  state.sim = sim;
   state.lengthUnit = sim.length_unit || state.lengthUnit;
   state.speedUnit = sim.speed_unit || state.speedUnit;
-  $("m-time").textContent = fmtTime(sim.time);
-  const st = $("m-state");
-  st.textContent = sim.running ? "running" : "paused";
-  st.className = `state ${sim.running ? "running" : "paused"}`;
-  const count = sim.aircraft ?? sim.size ?? sim.entities ?? state.aircraft.length;
-  $("m-count").textContent = typeof count === "object" ? state.aircraft.length : String(count);
-  const los = metrics.los_controlled;
-  $("m-los").textContent = los === undefined ? "–" : String(los);
-  $("m-los").className = Number(los) > 0 ? "bad" : "";
-  $("m-clearance").textContent = metrics.min_clearance == null ? "–"
-    : `${fmt(metrics.min_clearance, 3)} ${state.lengthUnit}`.trim();
-  $("m-arrivals").textContent = metrics.arrivals === undefined ? "–" : String(metrics.arrivals);
+  $("unit-speed").textContent = `[${state.speedUnit || "–"}]`;
+  $("cmd-speed-unit").textContent = state.speedUnit;
+  $("cmd-length-unit").textContent = state.lengthUnit;
+  for (const el of document.querySelectorAll(".u-length")) el.textContent = `[${state.lengthUnit}]`;
+  for (const el of document.querySelectorAll(".u-speed")) el.textContent = `[${state.speedUnit}]`;
   // follow the server's speed and scenario when they change, without undoing an operator's pick
   const speed = sim.speed !== undefined ? sim.speed : sim.sim_speed;
   const speedValue = speed === null || speed === "max" || speed === Infinity ? "max" : String(Number(speed));
@@ -450,22 +686,33 @@ async function refreshSimulation() {
     state.serverScenario = scenario;
     setSelectValue($("scenario-select"), String(scenario));
   }
-  if (sim.error) showError(`simulation: ${sim.error}`);
+  if (sim.error && sim.error !== state.shownSimError) showError(`The simulation paused after a failing step: ${sim.error}`);
+  state.shownSimError = sim.error;
+  renderStatus();
 }
 
-async function loadScenarios() {
+async function refreshSimulation() {
+  try {
+    takeSimulation(await api("GET", "/api/simulation"));
+  } catch (err) {
+    if (err.status !== 0) showError(err.message);
+  }
+}
+
+async function loadScenarios(select) {
   try {
     const data = await api("GET", "/api/scenarios");
-    const names = asList(data, "scenarios").map((s) => (typeof s === "string" ? s : s.name));
-    const select = $("scenario-select");
-    const current = select.value;
-    select.replaceChildren(...names.map((n) => {
+    const entries = asList(data, "scenarios").map((s) => (typeof s === "string" ? { name: s } : s));
+    const menu = $("scenario-select");
+    const current = select || menu.value || state.serverScenario;
+    menu.replaceChildren(...entries.map((s) => {
       const opt = document.createElement("option");
-      opt.value = n;
-      opt.textContent = n;
+      opt.value = s.name;
+      opt.textContent = s.name;
+      if (s.description) opt.title = s.description;
       return opt;
     }));
-    if (current && names.includes(current)) select.value = current;
+    if (current && entries.some((s) => s.name === current)) menu.value = current;
   } catch (err) {
     showError(err.message);
   }
@@ -473,10 +720,170 @@ async function loadScenarios() {
 
 function afterCommand() {
   refreshSimulation();
-  refreshAircraft();
+  if (state.link !== "stream") pollOnce();
 }
 
-// ------------------------------------------------------------------ events
+/** The step box: a whole number 1..10000, else nothing is sent and the banner says why. */
+function stepCount() {
+  const box = $("step-count");
+  const raw = box.value.trim();
+  const n = Number(raw);
+  const ok = raw !== "" && Number.isInteger(n) && n >= 1 && n <= MAX_STEP_COUNT;
+  box.classList.toggle("invalid", !ok);
+  if (!ok) {
+    showError(`Step not sent: steps per Step must be a whole number 1..${MAX_STEP_COUNT} (the box says "${raw}")`);
+    return null;
+  }
+  return n;
+}
+
+function step() {
+  const count = stepCount();
+  if (count === null) return;
+  act(() => api("POST", "/api/simulation/step", { count }, `Step ${count}`)).then(afterCommand);
+}
+
+function playPause() {
+  const f = state.frame;
+  const running = f ? f.running : Boolean(state.sim && state.sim.running);
+  const path = running ? "/api/simulation/pause" : "/api/simulation/start";
+  act(() => api("POST", path, undefined, running ? "Pause" : "Start")).then(afterCommand);
+}
+
+function setSpeed(value) {
+  act(() => api("PATCH", "/api/simulation", { speed: value === "max" ? "max" : Number(value) }, `Speed ${value}`))
+    .then(afterCommand);
+}
+
+function nudgeSpeed(direction) {
+  const current = $("speed-select").value;
+  const index = SPEED_CHOICES.indexOf(current);
+  const next = SPEED_CHOICES[Math.min(Math.max((index < 0 ? 3 : index) + direction, 0), SPEED_CHOICES.length - 1)];
+  if (next !== current) {
+    $("speed-select").value = next;
+    setSpeed(next);
+  }
+}
+
+async function uploadScenario(file) {
+  let body;
+  try {
+    body = JSON.parse(await file.text());
+  } catch (err) {
+    showError(`Upload of ${file.name} not sent: the file is not JSON (${err.message}); `
+      + "a scenario as GET /api/scenarios/{name} returns it");
+    return;
+  }
+  const info = await act(() => api("POST", "/api/scenarios", body, `Upload of ${file.name}`));
+  if (info && info.name) {
+    await loadScenarios(info.name);
+    showError(`Uploaded scenario ${info.name}: it is in the list; press Load to run it`, "info");
+  }
+}
+
+// ------------------------------------------------------------------ selected aircraft: speed, target, remove
+function selectAircraft(callsign, { fromViewer = false, scroll = false } = {}) {
+  state.selected = callsign;
+  for (const [cs, tr] of state.rows) tr.classList.toggle("selected", cs === callsign);
+  const tr = callsign ? state.rows.get(callsign) : null;
+  if (tr && scroll) tr.scrollIntoView({ block: "nearest" });
+  if (!fromViewer && callsign) window.nfatcViewerLink?.select(callsign);
+  $("cmd-remove").classList.remove("confirm");
+  $("cmd-remove").textContent = "Remove";
+  const a = state.aircraft.find((x) => x.callsign === callsign);
+  if (a) {                                   // prefill with the aircraft's present values
+    $("cmd-speed").value = a.speed === null || a.speed === undefined ? "" : fmtSpeed(a.speed);
+    $("cmd-tx").value = "";
+    $("cmd-ty").value = "";
+    api("GET", `/api/aircraft/${encodeURIComponent(callsign)}`).then((detail) => {
+      if (state.selected !== callsign || !detail) return;
+      if (detail.desired_speed !== null && detail.desired_speed !== undefined) $("cmd-speed").value = fmtSpeed(detail.desired_speed);
+      if (detail.target) {
+        $("cmd-tx").value = fmt(detail.target.x, 4);
+        $("cmd-ty").value = fmt(detail.target.y, 4);
+      }
+    }).catch(() => {});
+  }
+  renderCommandBar();
+}
+
+function renderCommandBar() {
+  const bar = $("command-bar");
+  const cs = state.selected;
+  const present = cs !== null && state.rows.has(cs);
+  bar.hidden = !present;
+  if (present) $("cmd-callsign").textContent = cs;
+}
+
+function numberOf(id, name) {
+  const raw = $(id).value.trim();
+  const n = Number(raw);
+  if (raw === "" || !Number.isFinite(n)) {
+    showError(`Not sent: ${name} must be a number (the box says "${raw}")`);
+    return null;
+  }
+  return n;
+}
+
+function wireCommandBar() {
+  $("command-bar").addEventListener("submit", (ev) => ev.preventDefault());
+  $("cmd-speed-set").addEventListener("click", () => {
+    const cs = state.selected;
+    const speed = numberOf("cmd-speed", "speed");
+    if (cs && speed !== null) patchAircraft(cs, { speed }, `Speed of ${cs}`);
+  });
+  $("cmd-target-set").addEventListener("click", () => {
+    const cs = state.selected;
+    const x = numberOf("cmd-tx", "target x");
+    const y = x === null ? null : numberOf("cmd-ty", "target y");
+    if (cs && x !== null && y !== null) patchAircraft(cs, { target: { x, y } }, `New target of ${cs}`);
+  });
+  const remove = $("cmd-remove");
+  remove.addEventListener("click", () => {
+    const cs = state.selected;
+    if (!cs) return;
+    if (!remove.classList.contains("confirm")) {
+      remove.classList.add("confirm");
+      remove.textContent = `Remove ${cs}?`;
+      setTimeout(() => { remove.classList.remove("confirm"); remove.textContent = "Remove"; }, 4000);
+      return;
+    }
+    remove.classList.remove("confirm");
+    remove.textContent = "Remove";
+    act(() => api("DELETE", `/api/aircraft/${encodeURIComponent(cs)}`, undefined, `Removal of ${cs}`)).then(afterCommand);
+  });
+  $("cmd-close").addEventListener("click", () => selectAircraft(null));
+  // the spawn dialog
+  const dialog = $("spawn-dialog");
+  $("btn-spawn").addEventListener("click", () => {
+    const form = $("spawn-form");
+    if (!form.elements.callsign.value) form.elements.callsign.value = `OP${String(Date.now() % 1000).padStart(3, "0")}`;
+    dialog.showModal();
+  });
+  $("spawn-form").addEventListener("submit", (ev) => {
+    if (ev.submitter && ev.submitter.value === "cancel") return;
+    ev.preventDefault();
+    const form = ev.target.elements;
+    const num = (name) => Number(form[name].value);
+    const body = {
+      callsign: form.callsign.value.trim(), x: num("x"), y: num("y"), heading: num("heading"), speed: num("speed"),
+      radius: num("radius"), priority: num("priority"), target: { x: num("tx"), y: num("ty") },
+      on_arrival: form.on_arrival.value,
+    };
+    act(() => api("POST", "/api/aircraft", body, `New aircraft ${body.callsign}`)).then((made) => {
+      if (!made) return;
+      dialog.close();
+      form.callsign.value = "";
+      afterCommand();
+    });
+  });
+}
+
+// ------------------------------------------------------------------ events feed
+function groupOf(type) {
+  return GROUP_OF_TYPE.get(type) || "other";
+}
+
 function eventText(e) {
   const who = e.pair ? e.pair.join(" ↔ ") : (e.callsign ?? "");
   const extra = [];
@@ -484,66 +891,199 @@ function eventText(e) {
     case "priority_change":
       extra.push(`class ${e.from_priority}→${e.to_priority}`);
       if (e.to_mode && e.to_mode !== e.from_mode) extra.push(e.to_mode);
-      if (e.source) extra.push(`by ${e.source}`);
       break;
     case "loss_of_separation":
-      if (e.distance !== undefined) extra.push(`d ${fmt(e.distance)} < ${fmt(e.separation)}`);
+      if (e.distance !== undefined) extra.push(`d ${withUnit(fmt(e.distance), state.lengthUnit)} < ${withUnit(fmt(e.separation), state.lengthUnit)}`);
       if (e.controlled === false) extra.push("uncontrolled");
       break;
     case "arrival":
       if (e.arrival_time !== undefined) extra.push(`after ${fmtTime(e.arrival_time)}`);
-      if (e.ratio !== undefined) extra.push(`${fmt(100 * e.ratio, 3)}% of bound`);
+      if (e.ratio !== undefined) extra.push(`${fmt(100 * e.ratio, 3)}% of its bound`);
+      break;
+    case "limit_binding":
+      if (e.count > 1) extra.push(`${e.count} times this run`);
+      if (e.speed_demand !== undefined) extra.push(`speed demand ${e.speed_demand === "inf" ? "unbounded" : `${fmt(e.speed_demand)} × u_d`}`);
+      break;
+    case "aircraft_change":
+      if (e.target) extra.push(`target (${fmt(e.target.x)}, ${fmt(e.target.y)}) ${state.lengthUnit}`.trim());
+      if (e.desired_speed !== undefined) extra.push("new desired speed");
       break;
     default:
       for (const k of ["message", "reason", "mode", "scenario"]) if (e[k] !== undefined) extra.push(String(e[k]));
   }
+  if (e.source && e.source !== "engine") extra.push(`by ${e.source}`);
   return [who, extra.join(" · ")].filter(Boolean).join("  ");
 }
 
-function addEvents(events) {
-  const list = $("events");
-  for (const e of events) {
-    const li = document.createElement("li");
-    const type = String(e.type ?? "event");
-    li.className = type === "loss_of_separation" ? "los" : type;
-    li.dataset.type = type;
-    li.dataset.seq = String(e.seq ?? "");
-    const t = document.createElement("span");
-    t.className = "t";
-    t.textContent = fmtTime(e.t);
-    const ty = document.createElement("span");
-    ty.className = "type";
-    ty.textContent = type.replace(/_/g, " ");
-    const tx = document.createElement("span");
-    tx.className = "text";
-    tx.textContent = eventText(e);
-    li.append(t, ty, tx);
-    list.insertBefore(li, list.firstChild);   // newest on top
-    state.eventCount += 1;
-  }
-  while (list.children.length > MAX_EVENTS) list.removeChild(list.lastChild);
-  $("events-count").textContent = state.eventCount ? `${state.eventCount} received` : "";
+function clearFeed() {
+  feed.events = [];
+  feed.limits = new Map();
+  feed.counts = new Map();
+  feed.skipped = 0;
+  feed.older = false;
 }
 
-async function refreshEvents() {
+function holdEvent(e) {
+  if (e.type === "limit_binding") {
+    const entry = feed.limits.get(e.callsign) || { count: 0, last: null };
+    entry.count += 1;
+    entry.last = e;
+    feed.limits.set(e.callsign, entry);
+  }
+  const group = RUN_MARKERS.has(e.type) ? "marker" : groupOf(e.type);
+  feed.counts.set(group, (feed.counts.get(group) || 0) + 1);
+}
+
+/** Events in, from the stream or a poll: oldest first; a run marker clears the feed. */
+function takeEvents(frame) {
+  const events = frame.events || [];
+  if (frame.backlog) {
+    clearFeed();
+    feed.runStart = frame.run_start ?? null;
+    feed.older = Boolean(frame.older);
+  }
+  if (frame.skipped) feed.skipped += frame.skipped;
+  for (const e of events) {
+    const last = feed.events.length ? feed.events[feed.events.length - 1].seq : -1;
+    if (!frame.backlog && e.seq <= last) continue;       // already held (a poll and the stream overlapped)
+    if (RUN_MARKERS.has(e.type)) {
+      clearFeed();
+      feed.runStart = e.seq;
+    }
+    feed.events.push(e);
+    holdEvent(e);
+  }
+  if (feed.events.length > MAX_EVENTS_KEPT) {
+    feed.events.splice(0, feed.events.length - MAX_EVENTS_KEPT);
+    feed.older = true;
+  }
+  if (frame.next_since !== undefined && frame.next_since !== null) feed.since = Number(frame.next_since);
+  queueFeedRender();
+}
+
+async function loadOlderEvents() {
+  if (!feed.events.length) return;
+  const oldest = feed.events[0].seq;
   let data;
   try {
-    data = await api("GET", `/api/events?since=${state.eventsSince}&limit=200`);
+    data = await api("GET", `/api/events?before=${oldest}&limit=${EVENT_PAGE}`, undefined, "Loading older events");
   } catch (err) {
     showError(err.message);
     return;
   }
-  const events = asList(data, "events");
-  let next = data && !Array.isArray(data) ? (data.next_since ?? data.next ?? data.since) : undefined;
-  if (next === undefined || next === null) {
-    next = events.reduce((m, e) => Math.max(m, Number(e.seq) || 0), state.eventsSince);
+  let older = data.events;
+  const markerAt = older.map((e) => RUN_MARKERS.has(e.type)).lastIndexOf(true);
+  if (markerAt >= 0) older = older.slice(markerAt);     // this run starts at its marker
+  feed.older = markerAt < 0 && data.events.length >= EVENT_PAGE;
+  if (feed.runStart !== null) older = older.filter((e) => e.seq >= feed.runStart);
+  for (const e of older) holdEvent(e);
+  feed.events = older.concat(feed.events);
+  // the aggregated limits keep the newest of each aircraft: recount from what is held
+  feed.limits = new Map();
+  for (const e of feed.events) {
+    if (e.type !== "limit_binding") continue;
+    const entry = feed.limits.get(e.callsign) || { count: 0, last: null };
+    entry.count += 1;
+    entry.last = e;
+    feed.limits.set(e.callsign, entry);
   }
-  if (Number(next) < state.eventsSince) {      // the log restarted (a new scenario)
-    $("events").replaceChildren();
-    state.eventCount = 0;
+  queueFeedRender();
+}
+
+function queueFeedRender() {
+  if (feed.renderQueued) return;
+  feed.renderQueued = true;
+  requestAnimationFrame(() => {
+    feed.renderQueued = false;
+    renderFeed();
+  });
+}
+
+function eventRow(e) {
+  const li = document.createElement("li");
+  const type = String(e.type ?? "event");
+  const classes = [type === "loss_of_separation" ? "los" : type];
+  if (RUN_MARKERS.has(type)) classes.push("marker");
+  if (type === "priority_change" && Number(e.to_priority) === 0) classes.push("emergency");
+  li.className = classes.join(" ");
+  li.dataset.type = type;
+  li.dataset.seq = String(e.seq ?? "");
+  if (e.callsign) li.dataset.callsign = e.callsign;
+  const t = document.createElement("span");
+  t.className = "t";
+  t.textContent = fmtTime(e.t);
+  const ty = document.createElement("span");
+  ty.className = "type";
+  ty.textContent = RUN_MARKERS.has(type) ? `── ${type.replace(/_/g, " ")}` : type.replace(/_/g, " ");
+  const tx = document.createElement("span");
+  tx.className = "text";
+  tx.textContent = eventText(e);
+  li.append(t, ty, tx);
+  return li;
+}
+
+/** The list, newest on top: the events of the groups shown (limit_binding: one row per aircraft). */
+function renderFeed() {
+  const list = $("events");
+  const rows = [];
+  const showLimits = feed.shown.has("limits");
+  const limitRows = showLimits
+    ? [...feed.limits.values()].map((entry) => ({ ...entry.last, count: entry.count })).sort((a, b) => b.seq - a.seq)
+    : [];
+  let li = 0;
+  for (let i = feed.events.length - 1; i >= 0 && rows.length < MAX_EVENTS_SHOWN; i -= 1) {
+    const e = feed.events[i];
+    if (e.type === "limit_binding") continue;            // aggregated below
+    while (li < limitRows.length && limitRows[li].seq > e.seq && rows.length < MAX_EVENTS_SHOWN) rows.push(limitRows[li++]);
+    if (RUN_MARKERS.has(e.type) || feed.shown.has(groupOf(e.type))) rows.push(e);
   }
-  state.eventsSince = Number(next);
-  if (events.length) addEvents([...events].sort((a, b) => (a.seq ?? 0) - (b.seq ?? 0)));
+  while (li < limitRows.length && rows.length < MAX_EVENTS_SHOWN) rows.push(limitRows[li++]);
+  const key = rows.map((e) => `${e.seq}:${e.count || 0}`).join(",");
+  if (list.dataset.key !== key) {
+    list.dataset.key = key;
+    list.replaceChildren(...rows.map(eventRow));
+  }
+  if (feed.skipped) {
+    const note = document.createElement("li");
+    note.className = "skipped";
+    note.textContent = `${feed.skipped} events skipped to keep up (the full log: Runs, or GET /api/events)`;
+    list.prepend(note);
+    list.dataset.key = "";
+  }
+  for (const [key] of EVENT_GROUPS) {
+    const n = feed.counts.get(key) || 0;
+    const label = document.querySelector(`#event-filters label[data-group="${key}"]`);
+    if (label) {
+      const count = key === "limits" ? `${n} (${feed.limits.size} aircraft)` : String(n);
+      label.querySelector(".n").textContent = count;
+      label.classList.toggle("on", feed.shown.has(key));
+    }
+  }
+  const held = feed.events.length;
+  $("events-count").textContent = held ? `${held} this run${feed.older ? " (more before)" : ""}` : "";
+  $("events-older").hidden = !feed.older;
+}
+
+function wireEventFilters() {
+  const box = $("event-filters");
+  for (const [key, name, types] of EVENT_GROUPS) {
+    const label = document.createElement("label");
+    label.dataset.group = key;
+    label.title = types ? types.join(", ").replace(/_/g, " ") : "spawn, removed, aircraft change, config change, boost end, …";
+    const input = document.createElement("input");
+    input.type = "checkbox";
+    input.checked = feed.shown.has(key);
+    input.setAttribute("data-testid", `event-filter-${key}`);
+    input.addEventListener("change", () => {
+      if (input.checked) feed.shown.add(key); else feed.shown.delete(key);
+      renderFeed();
+    });
+    const n = document.createElement("span");
+    n.className = "n";
+    label.append(input, document.createTextNode(name), n);
+    box.appendChild(label);
+  }
+  $("events-older").addEventListener("click", loadOlderEvents);
 }
 
 // ------------------------------------------------------------------ viewer
@@ -553,7 +1093,7 @@ async function setupViewer() {
   try {
     info = await api("GET", "/api/viewer");
   } catch (err) {
-    note.textContent = `3D viewer unavailable (${err.message})`;
+    note.textContent = `3D viewer unavailable: ${err.message}`;
     return;
   }
   const port = info && info.port;
@@ -566,7 +1106,8 @@ async function setupViewer() {
   frame.id = "viewer-frame";
   frame.setAttribute("data-testid", "viewer-frame");
   frame.title = "3D viewer";
-  frame.src = url;
+  // this tab's console <-> viewer link (web/viewer_link.js) rides on the embedded viewer's URL
+  frame.src = window.nfatcViewerLink?.frameUrl ? window.nfatcViewerLink.frameUrl(url) : url;
   $("viewer-box").replaceChildren(frame);
   const link = $("viewer-link");
   link.href = url;
@@ -1130,6 +1671,30 @@ function loop(fn, ms) {
   tick();
 }
 
+/** Keys (not while typing in a box or a menu): Space start/pause, S step, + / - speed, Esc deselect. */
+function onKey(ev) {
+  if (ev.ctrlKey || ev.metaKey || ev.altKey || runs.open) return;
+  const target = ev.target;
+  if (target && (target.closest("input, select, textarea, dialog") || target.isContentEditable)) {
+    if (ev.key === "Escape" && target.blur) target.blur();
+    return;
+  }
+  if (ev.key === " " || ev.code === "Space") {
+    if (target && target.closest("button")) return;     // Space on a focused button presses that button
+    ev.preventDefault();
+    playPause();
+  } else if (ev.key === "s" || ev.key === "S") {
+    ev.preventDefault();
+    step();
+  } else if (ev.key === "+" || ev.key === "=") {
+    nudgeSpeed(1);
+  } else if (ev.key === "-" || ev.key === "_") {
+    nudgeSpeed(-1);
+  } else if (ev.key === "Escape") {
+    selectAircraft(null);
+  }
+}
+
 function wire() {
   $("error-close").addEventListener("click", hideError);
   $("token-form").addEventListener("submit", (ev) => {
@@ -1139,26 +1704,30 @@ function wire() {
   $("access-state").addEventListener("click", askForToken);
   renderAccess();
   wireRuns();
-  $("btn-start").addEventListener("click", () => act(() => api("POST", "/api/simulation/start")).then(afterCommand));
-  $("btn-pause").addEventListener("click", () => act(() => api("POST", "/api/simulation/pause")).then(afterCommand));
-  $("btn-reset").addEventListener("click", () => act(() => api("POST", "/api/simulation/reset")).then(afterCommand));
-  $("btn-step").addEventListener("click", () => {
-    const count = Number($("step-count").value);
-    act(() => api("POST", "/api/simulation/step", { count: Number.isFinite(count) ? count : $("step-count").value }))
-      .then(afterCommand);
-  });
+  wireCommandBar();
+  wireEventFilters();
+  $("btn-start").addEventListener("click", () => act(() => api("POST", "/api/simulation/start", undefined, "Start")).then(afterCommand));
+  $("btn-pause").addEventListener("click", () => act(() => api("POST", "/api/simulation/pause", undefined, "Pause")).then(afterCommand));
+  $("btn-reset").addEventListener("click", () => act(() => api("POST", "/api/simulation/reset", undefined, "Reset")).then(afterCommand));
+  $("btn-step").addEventListener("click", step);
+  $("step-count").addEventListener("input", () => $("step-count").classList.remove("invalid"));
   $("btn-load").addEventListener("click", () => {
     const name = $("scenario-select").value;
-    act(() => api("POST", "/api/simulation/load", { scenario: name })).then(() => {
+    act(() => api("POST", "/api/simulation/load", { scenario: name }, `Load of ${name}`)).then((done) => {
+      if (!done) return;
       state.rows.forEach((tr) => tr.remove());
       state.rows.clear();
+      selectAircraft(null);
       afterCommand();
     });
   });
-  $("speed-select").addEventListener("change", (ev) => {
-    const v = ev.target.value;
-    act(() => api("PATCH", "/api/simulation", { speed: v === "max" ? "max" : Number(v) })).then(afterCommand);
+  $("btn-upload").addEventListener("click", () => $("upload-file").click());
+  $("upload-file").addEventListener("change", (ev) => {
+    const file = ev.target.files && ev.target.files[0];
+    ev.target.value = "";
+    if (file) uploadScenario(file);
   });
+  $("speed-select").addEventListener("change", (ev) => setSpeed(ev.target.value));
   $("filter").addEventListener("input", (ev) => {
     state.filter = ev.target.value.trim();
     renderTable();
@@ -1173,16 +1742,20 @@ function wire() {
       renderTable();
     });
   }
+  document.addEventListener("keydown", onKey);
+  // a pick in the 3D viewer selects (and shows) the row here
+  window.nfatcViewerLink?.onSelect((callsign) => selectAircraft(callsign || null, { fromViewer: true, scroll: true }));
 }
 
 async function main() {
   wire();
+  renderFeed();
   await loadScenarios();
   loop(refreshSimulation, SIM_MS);
-  loop(refreshAircraft, AIRCRAFT_MS);
-  loop(refreshEvents, EVENTS_MS);
+  loop(async () => { if (state.link === "polling" || state.link === "offline") await pollOnce(); }, POLL_MS);
+  openStream();
   setupViewer();
 }
 
-window.nfatc = { state, runs, describeError };   // for debugging in the browser console
+window.nfatc = { state, feed, runs, describeError };   // for debugging in the browser console
 document.addEventListener("DOMContentLoaded", main);
