@@ -1645,14 +1645,15 @@ class ViserViewer:
         self._last_panel = 0.0
         return result
 
-    def _check_emergency_means_something(self, callsign: str | None) -> None:
-        """ValueError unless ``callsign`` names an aircraft that is not class 0 already."""
+    def _check_emergency_means_something(self, callsign: str | None) -> dict[str, Any]:
+        """The aircraft's detail; ValueError unless ``callsign`` names one that is not class 0 already."""
         if callsign is None:
             raise ValueError("no aircraft selected")
         detail = self.service.aircraft_detail(callsign)
         if int(detail.get("priority", 1)) == 0:
             raise ValueError(f"{callsign} is already class 0 ({detail.get('mode', 'uncontrolled')}): "
                              "an emergency changes nothing")
+        return detail
 
     def declare_emergency(self, callsign: str | None = None, client_id: int | None = None) -> dict:
         """Class 0 / emergency for an aircraft (default: the tab's selection); refused for an
@@ -1765,7 +1766,7 @@ class ViserViewer:
     def _ask_emergency(self, view: ClientView, callsign: str | None, via: str) -> None:
         """Class 0 is an emergency: ask the tab to confirm (a modal naming the aircraft) before the
         command is sent; the confirmation acts on the aircraft named, not on a later selection."""
-        self._check_emergency_means_something(callsign)
+        detail = self._check_emergency_means_something(callsign)
         client = view.client
         if client is None or not hasattr(client.gui, "add_modal"):
             self.declare_emergency(callsign)
