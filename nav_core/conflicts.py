@@ -140,8 +140,9 @@ def predicted_conflicts(position: np.ndarray, velocity: np.ndarray, radius: np.n
     t_star, d_cpa = closest_approach(p, v, first, second, lookahead)
     conflict = d_cpa < r[first] + r[second]                 # closer than the separation minimum r_i + r_j
     first, second, t_star, d_cpa = first[conflict], second[conflict], t_star[conflict], d_cpa[conflict]
-    return Conflicts(usable[first], usable[second], t_star, d_cpa,
-                     loss_of_separation_time(p, v, r[first] + r[second], first, second))
+    # d(t*) < s, so separation is lost by t* at the latest: the clamp only absorbs rounding in the root
+    entry = np.minimum(loss_of_separation_time(p, v, r[first] + r[second], first, second), t_star)
+    return Conflicts(usable[first], usable[second], t_star, d_cpa, entry)
 
 
 def loss_of_separation_time(position: np.ndarray, velocity: np.ndarray, separation: np.ndarray,
