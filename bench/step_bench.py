@@ -45,6 +45,7 @@ from typing import Callable
 import numpy as np
 from scipy.spatial import cKDTree
 
+from nav_core import compiled
 from nav_core.engine import Simulation
 from nav_core.params import GuardParams, MotionLimits, NFParams, StepConfig
 from nav_core.state import Mode, Profile, World, make_rows
@@ -294,6 +295,55 @@ HEADER = (f"{'n':>7}  {'us/ag-step':>10}  {'(mean)':>10}  {'(cpu)':>8}  {'step_m
           f"{'steps':>5}  {'builds':>6}  {'limit':>6}  {'LoS':>5}")
 
 
+def with_kernel(name: str, run: Callable[[], dict]) -> dict:
+    """Run ``run()`` with NFATC_KERNEL=name (read by nav_core on every call), then restore it."""
+    saved = os.environ.get(compiled.KERNEL_ENV)
+    os.environ[compiled.KERNEL_ENV] = name
+    try:
+        return run()
+    finally:
+        if saved is None:
+            os.environ.pop(compiled.KERNEL_ENV, None)
+        else:
+            os.environ[compiled.KERNEL_ENV] = saved
+
+
+def compare_kernels(ns: list[int], scenario: Callable[[int], Scenario], scenarios: dict) -> list[dict]:
+    """The numpy reference against the compiled kernels (nav_core.compiled), both laws, same worlds,
+    side by side in one process (the compile is done before timing: warm-up steps)."""
+    if not compiled.AVAILABLE:
+        print("\nkernels: numba is not installed, only the numpy reference runs")
+        return []
+
+    def first_steps() -> dict:
+        began = time.perf_counter()
+        for law in ("paper", "envelope"):
+            small = scenario(ns[0])
+            Simulation(small.world.copy(), small.config.replace(guard=GuardParams(law=law))).step()
+        return {"s": time.perf_counter() - began}
+
+    compile_s = with_kernel("numba", first_steps)["s"]
+    print(f"\nkernels: numpy reference vs numba (NFATC_KERNEL), same worlds; first numba steps (compile, or load from the cache) {compile_s:.2f} s")
+    print(f"{'N':>8}  {'law':>8}  {'numpy us':>9}  {'(cpu)':>7}  {'numba us':>9}  {'(cpu)':>7}  {'numpy/numba':>11}  {'(cpu)':>6}")
+    out = []
+    for n in ns:
+        world = scenario(n)
+        for law in ("paper", "envelope"):
+            case = Scenario(world.world, world.config.replace(guard=GuardParams(law=law)), world.workspace_radius)
+            reference = with_kernel("numpy", lambda: measure(case, None, **plan(n)))
+            fast = with_kernel("numba", lambda: measure(case, None, **plan(n)))
+            row = {"n": n, "law": law, "numpy": reference, "numba": fast,
+                   "ratio": reference["us_per_agent_step"] / fast["us_per_agent_step"],
+                   "ratio_cpu": reference["cpu_us_per_agent_step"] / fast["cpu_us_per_agent_step"]}
+            out.append(row)
+            print(f"{n:>8}  {law:>8}  {reference['us_per_agent_step']:>9.2f}  {reference['cpu_us_per_agent_step']:>7.2f}  "
+                  f"{fast['us_per_agent_step']:>9.2f}  {fast['cpu_us_per_agent_step']:>7.2f}  {row['ratio']:>11.2f}  "
+                  f"{row['ratio_cpu']:>6.2f}", flush=True)
+        if n not in (1_000, 10_000):
+            scenarios.pop(n, None)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="stop at N = 10k")
@@ -302,6 +352,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mixed-priority", action="store_true", help="classes 1..3 at random instead of all 1")
     parser.add_argument("--no-naive", action="store_true", help="skip the all-pairs comparison")
     parser.add_argument("--no-law-comparison", action="store_true", help="skip envelope law vs paper's law")
+    parser.add_argument("--no-kernel-comparison", action="store_true",
+                        help="skip the numpy reference against the compiled (numba) kernels")
     args = parser.parse_args(argv)
 
     ns = QUICK_NS if args.quick else FULL_NS
@@ -372,6 +424,10 @@ def main(argv: list[str] | None = None) -> int:
             if n not in (1_000, 10_000):
                 scenarios.pop(n, None)
 
+    kernel_rows = []
+    if not args.no_kernel_comparison:
+        kernel_rows = compare_kernels([n for n in LAW_NS if not args.quick or n <= 10_000], scenario, scenarios)
+
     by_n = {row["n"]: row for row in rows}
     both = 100_000 in by_n and 10_000 in by_n
     ratio = by_n[100_000]["step_ms"] / by_n[10_000]["step_ms"] if both else None
@@ -408,7 +464,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         result = {"rows": rows, "naive_rows": naive_rows, "law_rows": law_rows, "ratio_100k_10k": ratio,
                   "ratio_100k_10k_mean": ratio_mean, "ratio_100k_10k_cpu": ratio_cpu, "targets": targets,
-                  "naive_agreement_max_position_diff": agreement,
+                  "naive_agreement_max_position_diff": agreement, "kernel_rows": kernel_rows,
                   "settings": {"radius": RADIUS, "sensing_radius": SENSING_RADIUS, "desired_speed": DESIRED_SPEED,
                                "dt": DT, "arrival_radius": ARRIVAL_RADIUS, "neighbours": args.neighbours,
                                "mixed_priority": args.mixed_priority, "quick": args.quick, "seed": SEED,

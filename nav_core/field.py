@@ -6,6 +6,12 @@ and, per pair, dPhi_i/dq_j.  All of it is vectorised over agents and over pairs;
 so that ``field_rate`` can reuse its intermediates for the exact time derivative of the gradient
 along the motion (forward mode), which the control law needs for phi_nh_dot.
 
+Two implementations of the kernel: the numpy code below (``field_kernel_xy_numpy``,
+``field_rate_numpy``: the reference) and the numba one in ``nav_core.compiled``.  ``field_kernel_xy``
+and ``field_rate`` run the one ``nav_core.compiled.kernel_name()`` selects (NFATC_KERNEL=numpy|numba;
+unset: numba when importable); both return the same FieldResult.  Non-float64 inputs (the
+extended-precision checks) always run on numpy.
+
 Public entry points:
     evaluate_field(q, radius, priority, target, params) -> (phi, grad)
     evaluate_field_pairs(...)                           -> FieldResult (phi, grad, pairs, dPhi_i/dq_j)
@@ -73,6 +79,9 @@ class FieldResult:
 
         dPhi_i/dq_j = -dPhi/dG_i * loo_ij * dg_ij/dq_i, and dPhi/dG_i is per row: it leaves the sum."""
         p = self.primal
+        if isinstance(p, _CompiledPrimal):
+            from . import compiled
+            return compiled.other_rate(p.forward, vx, vy)
         return -p.a_G * _segment_sum(p.weight * (p.dx * vx + p.dy * vy), p.owner, p.px.shape[0])
 
     @property
@@ -122,6 +131,29 @@ class _Primal:
     a_G: np.ndarray
     a_beta: np.ndarray
     valid: np.ndarray             # D > 0
+
+
+class _CompiledPrimal:
+    """What the compiled kernel keeps of one field evaluation (nav_core.compiled.field_forward): the
+    pair inputs, weight = loo * coef per pair, and the per-row intermediates, read by the names of
+    _Primal (G, beta, gamma, a_G, ...; in_band and valid as bool).  The per-pair intermediates that
+    only the numpy rate needs (x, g, loo, coef, ...) are recomputed inside the compiled rate kernel."""
+
+    _BOOL = ("in_band", "valid")
+
+    def __init__(self, forward: dict, owner: np.ndarray):
+        self.forward = forward
+        self.owner = owner
+        self.px, self.py = forward["px"], forward["py"]
+        self.dx, self.dy = forward["dx"], forward["dy"]
+        self.weight = forward["weight"]
+
+    def __getattr__(self, name: str):
+        from .compiled import ROW_STATE
+        if name in ROW_STATE:
+            value = self.forward["state"][ROW_STATE.index(name)]
+            return value != 0.0 if name in self._BOOL else value
+        raise AttributeError(f"{name!r}: not kept by the compiled field kernel (NFATC_KERNEL=numpy keeps it)")
 
 
 def _segment_sum(values: np.ndarray, owner: np.ndarray, rows: int) -> np.ndarray:
@@ -210,11 +242,11 @@ class RowProducts:
         return (before_rate * after + before * after_rate)[self.position]
 
 
-def field_kernel_xy(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarray, radius: np.ndarray,
+def field_kernel_xy_numpy(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarray, radius: np.ndarray,
                     owner: np.ndarray, slot: np.ndarray, width: int, dx: np.ndarray, dy: np.ndarray,
                     radius_sum: np.ndarray, params: NFParams, dist2: np.ndarray | None = None,
                     counts: np.ndarray | None = None) -> FieldResult:
-    """Phi_i, dPhi_i/dq_i and dPhi_i/dq_j on component arrays (the engine's fast path).
+    """Phi_i, dPhi_i/dq_i and dPhi_i/dq_j on component arrays: the numpy reference of field_kernel_xy.
 
     px, py: q_i of the M rows; tx, ty: q_di; radius: r_i; per pair: owner row, slot (< width),
     dx, dy = q_i - q_j, radius_sum = r_i + r_j, optionally dist2 = |q_i - q_j|^2 and the pairs per
@@ -285,11 +317,12 @@ def field_kernel_xy(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarr
                        primal=primal)
 
 
-def field_rate(result: FieldResult, params: NFParams, vx: np.ndarray, vy: np.ndarray, dvx: np.ndarray,
+def field_rate_numpy(result: FieldResult, params: NFParams, vx: np.ndarray, vy: np.ndarray, dvx: np.ndarray,
                dvy: np.ndarray) -> np.ndarray:
     """d/dt of grad_i (M,2) along a motion: own velocity (vx, vy) per row, and per pair the
     relative velocity (dvx, dvy) = d/dt (q_i - q_j).  Forward-mode derivative of field_kernel_xy,
-    reusing its intermediates (exact to rounding; checked against finite differences in tests)."""
+    reusing its intermediates (exact to rounding; checked against finite differences in tests).
+    The numpy reference of field_rate (needs a result of field_kernel_xy_numpy)."""
     p = result.primal
     rows = p.px.shape[0]
     k, X, Y, R_w = params.k, params.coop_threshold, params.coop_max, params.workspace_radius
@@ -337,6 +370,50 @@ def field_rate(result: FieldResult, params: NFParams, vx: np.ndarray, vy: np.nda
     rate_y = (a_N_rate * dgamma * p.oy + p.a_N * dgamma * vy + a_G_rate * p.dGy + p.a_G * dGy_rate
               + a_beta_rate * p.dbeta_coef * p.py + p.a_beta * (dbeta_coef_rate * p.py + p.dbeta_coef * vy))
     return np.column_stack([rate_x, rate_y])
+
+
+def _compiled_selected(*arrays: np.ndarray | None) -> bool:
+    """The compiled kernel is selected (nav_core.compiled.kernel_name) and every array is float64."""
+    from . import compiled
+    if not compiled.use_compiled():
+        return False
+    return all(a is None or (isinstance(a, np.ndarray) and a.dtype == np.float64) for a in arrays)
+
+
+def field_kernel_xy(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarray, radius: np.ndarray,
+                    owner: np.ndarray, slot: np.ndarray, width: int, dx: np.ndarray, dy: np.ndarray,
+                    radius_sum: np.ndarray, params: NFParams, dist2: np.ndarray | None = None,
+                    counts: np.ndarray | None = None) -> FieldResult:
+    """Phi_i, dPhi_i/dq_i and dPhi_i/dq_j on component arrays (the engine's fast path).
+
+    px, py: q_i of the M rows; tx, ty: q_di; radius: r_i; per pair: owner row, slot (< width),
+    dx, dy = q_i - q_j, radius_sum = r_i + r_j, optionally dist2 = |q_i - q_j|^2 and the pairs per
+    row (counts) when the caller has them.  Pairs must already be close (|q_i - q_j| < R_s).
+    Runs the selected kernel (compiled: pairs sorted by owner, slot = position in the owner's run;
+    any other layout, or non-float64 input, runs on numpy).
+    """
+    if _compiled_selected(px, py, tx, ty, radius, dx, dy, radius_sum, dist2):
+        from . import compiled
+        forward = compiled.field_forward(px, py, tx, ty, radius, owner, slot, dx, dy, radius_sum, params, dist2)
+        if forward is not None:
+            primal = _CompiledPrimal(forward, owner)
+            state = forward["state"]
+            return FieldResult(phi=forward["phi"], grad=forward["grad"],
+                               obstacle_product=state[compiled.ROW_STATE.index("G")],
+                               boundary=state[compiled.ROW_STATE.index("beta")], primal=primal)
+    return field_kernel_xy_numpy(px, py, tx, ty, radius, owner, slot, width, dx, dy, radius_sum, params,
+                                 dist2=dist2, counts=counts)
+
+
+def field_rate(result: FieldResult, params: NFParams, vx: np.ndarray, vy: np.ndarray, dvx: np.ndarray,
+               dvy: np.ndarray) -> np.ndarray:
+    """d/dt of grad_i (M,2) along a motion: own velocity (vx, vy) per row, and per pair the
+    relative velocity (dvx, dvy) = d/dt (q_i - q_j).  Forward-mode derivative of field_kernel_xy
+    by the kernel that evaluated ``result`` (compiled or numpy)."""
+    if isinstance(result.primal, _CompiledPrimal):
+        from . import compiled
+        return compiled.field_rate(result.primal.forward, params, vx, vy, dvx, dvy)
+    return field_rate_numpy(result, params, vx, vy, dvx, dvy)
 
 
 def field_kernel(position: np.ndarray, target: np.ndarray, radius: np.ndarray,

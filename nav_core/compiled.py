@@ -1,0 +1,702 @@
+"""Compiled (numba) equivalents of the two hot numpy kernels, kept beside the numpy reference.
+
+Owns:
+  * the kernel selection, :func:`kernel_name`: ``NFATC_KERNEL=numpy|numba`` (unset: numba when it can
+    be imported, numpy otherwise; an explicit ``numba`` without numba is an error);
+  * the field (the compiled side of ``nav_core.field``): :func:`field_forward` (Phi_i, grad_i, the
+    per-pair weight of dPhi_i/dq_j and the per-row intermediates), :func:`field_rate` (the exact time
+    derivative of grad_i, forward mode) and :func:`other_rate` (sum_j dPhi_i/dq_j . v_j);
+  * the filter geometry (the compiled side of ``nav_core.resolution``): :func:`nearest_approach`, the
+    same signature and return value as ``resolution.nearest_approach`` (with ``breach_time`` and
+    ``_threat_displacement`` fused in).
+
+The numpy code stays the reference: every formula here is the numpy one, written per element in
+the same order of operations (fastmath off, no reassociation, sums in pair order), so the two agree
+to rounding (bit for bit wherever numpy and the C library compute pow/sin/cos alike).  The field
+kernels make one fused pass per owner over its run of pairs (pairs sorted by owner, slot = position
+in the run; anything else falls back to numpy), with no per-pair temporaries beyond scratch of the
+widest row.
+
+numba is imported lazily, on the first use of a compiled kernel (``import nav_core`` stays fast and
+works without numba: then ``AVAILABLE`` is False and everything runs on numpy).  The kernels below
+are plain Python functions until :func:`ensure_compiled` wraps them in ``numba.njit(cache=True)``;
+the compiled machine code is cached on disk, so only the first process pays the compile time.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+from typing import Any
+
+import numpy as np
+
+KERNEL_ENV = "NFATC_KERNEL"
+KERNELS = ("numpy", "numba")
+
+# the numpy code's constants, repeated so this module needs neither field.py nor resolution.py
+CONTACT_TOLERANCE = 1e-12          # field.CONTACT_TOLERANCE
+THREAT_TURN_MEMORY = 20.0          # resolution.THREAT_TURN_MEMORY
+TURNING_RATE = 1e-9                # resolution._threat_displacement: |w_j| above this turns
+
+# rows of the per-row state the forward kernel hands to the rate kernel (and to FieldResult.primal)
+ROW_STATE = ("G", "dGx", "dGy", "beta", "dbeta_coef", "y", "band_scale", "in_band", "ox", "oy", "gamma",
+             "f", "df", "N", "A", "D", "D_pow_m1", "a_N", "a_A", "a_G", "a_beta", "valid")
+(_G, _DGX, _DGY, _BETA, _DBETA, _Y, _BAND, _INBAND, _OX, _OY, _GAMMA, _F, _DF, _N, _A, _D, _DPM1, _AN, _AA,
+ _AG, _ABETA, _VALID) = range(len(ROW_STATE))
+_NSTATE = len(ROW_STATE)
+
+_lock = threading.Lock()
+_numba_status: dict[str, Any] = {"tried": False, "available": False, "error": None}
+
+
+def _import_numba() -> bool:
+    """Try numba once; remember why it failed."""
+    if not _numba_status["tried"]:
+        with _lock:
+            if not _numba_status["tried"]:
+                try:
+                    import numba  # noqa: F401
+                    _numba_status["available"] = True
+                except Exception as exc:  # ImportError, or a numba built for another numpy
+                    _numba_status["error"] = f"{type(exc).__name__}: {exc}"
+                _numba_status["tried"] = True
+    return bool(_numba_status["available"])
+
+
+def __getattr__(name: str) -> Any:
+    if name == "AVAILABLE":       # PEP 562: resolved (and numba imported) only when asked for
+        return _import_numba()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def kernel_name() -> str:
+    """The kernel selected by NFATC_KERNEL: "numpy" or "numba" (unset or empty: numba if importable)."""
+    value = os.environ.get(KERNEL_ENV, "").strip().lower()
+    if value == "numpy":
+        return "numpy"
+    if value == "numba":
+        if not _import_numba():
+            raise RuntimeError(f"{KERNEL_ENV}=numba, but numba cannot be imported ({_numba_status['error']}); "
+                               f"install numba or set {KERNEL_ENV}=numpy")
+        return "numba"
+    if value:
+        raise ValueError(f"{KERNEL_ENV} must be one of {', '.join(KERNELS)} (or unset), not {value!r}")
+    return "numba" if _import_numba() else "numpy"
+
+
+def use_compiled() -> bool:
+    """True when the compiled kernels are selected (and compiled, or loaded from the cache)."""
+    if kernel_name() != "numba":
+        return False
+    ensure_compiled()
+    return True
+
+
+# ------------------------------------------------------------------------------------------------------
+# Kernels: plain Python until ensure_compiled() turns every name in _KERNELS into a numba dispatcher.
+# Helpers first: a kernel resolves its callees' global names when it is compiled.
+# ------------------------------------------------------------------------------------------------------
+
+def _pow(a, e):
+    """a ** e as numpy computes array ** python float (its fast paths for e in {2, 1, 0.5, -1, 0})."""
+    if e == 2.0:
+        return a * a
+    if e == 1.0:
+        return a
+    if e == 0.5:
+        return math.sqrt(a)
+    if e == -1.0:
+        return 1.0 / a
+    if e == 0.0:
+        return 1.0
+    return a ** e
+
+
+def _np_min(a, b):
+    """np.minimum: NaN wins."""
+    if a != a or b != b:
+        return a + b
+    return a if a <= b else b
+
+
+def _np_max(a, b):
+    """np.maximum: NaN wins."""
+    if a != a or b != b:
+        return a + b
+    return a if a >= b else b
+
+
+def _row_runs(owner, slot, rows):
+    """(ok, start, count) of every row's run of pairs; ok is False unless the pairs are sorted by
+    owner and slot is the position in the run (the layout the numpy products assume)."""
+    start = np.zeros(rows, dtype=np.int64)
+    count = np.zeros(rows, dtype=np.int64)
+    run = 0
+    for p in range(owner.shape[0]):
+        r = owner[p]
+        if r < 0 or r >= rows:
+            return False, start, count
+        if p == 0 or r != owner[p - 1]:
+            if p > 0 and r < owner[p - 1]:
+                return False, start, count
+            if count[r] != 0:
+                return False, start, count
+            run = p
+            start[r] = p
+        if slot[p] != p - run:
+            return False, start, count
+        count[r] += 1
+    return True, start, count
+
+
+def _pair_terms(p, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2):
+    """x, inv_scale of pair p:  beta_ij = |q_i - q_j|^2 - r_ij^2,  x = beta_ij / (R_s^2 - r_ij^2),
+    clamped to 0 at contact (then g_ij = L(0) = 0)."""
+    rij = radius_sum[p] + buffer if buffer != 0.0 else radius_sum[p]     # r_ij (+ separation buffer)
+    rij2 = rij * rij
+    inv_scale = 1.0 / (Rs2 - rij2)                                         # 1 / (R_s^2 - r_ij^2)
+    if has_dist2:
+        x = dist2[p] - rij2
+    else:
+        x = (dx[p] * dx[p] + dy[p] * dy[p]) - rij2
+    x *= inv_scale
+    if x < CONTACT_TOLERANCE:
+        x = 0.0
+    return x, inv_scale
+
+
+def _field_forward(px, py, tx, ty, radius, owner, slot, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2,
+                   Rw, band_outer2, ts2, X, Y, cf2, cf3, cdf1, cdf2, k, neg_inv_k, dgamma):
+    """Phi_i, grad_i, per pair the weight loo_ij * coef_ij (grad G_i = sum weight (q_i - q_j)), and the
+    per-row state (ROW_STATE); ok False when the pairs are not laid out in owner runs."""
+    rows = px.shape[0]
+    P = owner.shape[0]
+    ok, start, count = _row_runs(owner, slot, rows)
+    phi = np.empty(rows)
+    grad = np.empty((rows, 2))
+    state = np.empty((_NSTATE, rows))
+    weight = np.empty(P)
+    if not ok:
+        return False, phi, grad, state, weight, start, count
+    width = 0
+    for r in range(rows):
+        width = max(width, count[r])
+    g_run = np.empty(width)          # g_ij of the run
+    coef_run = np.empty(width)       # dg_ij/dq_i = coef (q_i - q_j)
+    before = np.empty(width)         # prod of the owner's earlier slots
+    for r in range(rows):
+        s0 = start[r]
+        n = count[r]
+        # --- obstacle functions: g_ij = L(x), L(x) = x^3 - 3x^2 + 3x;  L'(x) = 3 (1-x)^2 ------------
+        running = 1.0
+        for i in range(n):
+            x, inv_scale = _pair_terms(s0 + i, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2)
+            g = x * (x * (x - 3.0) + 3.0)
+            one_minus = 1.0 - x
+            dL = 3.0 * one_minus * one_minus
+            g_run[i] = g
+            coef_run[i] = (2.0 * dL) * inv_scale     # L'(x) 2 / (R_s^2 - r_ij^2)
+            before[i] = running
+            running *= g
+        G = running                                  # G_i = prod_j g_ij (1 with no pairs)
+        # --- leave-one-out products loo_ij = prod_{l != j} g_il (never a division) -------------------
+        after = 1.0
+        for i in range(n - 1, -1, -1):
+            weight[s0 + i] = (before[i] * after) * coef_run[i]
+            after *= g_run[i]
+        dGx = 0.0
+        dGy = 0.0
+        for i in range(n):                           # grad G_i = sum_j loo_ij coef_ij (q_i - q_j), in pair order
+            p = s0 + i
+            dGx += weight[p] * dx[p]
+            dGy += weight[p] * dy[p]
+        # --- workspace boundary beta_i ---------------------------------------------------------------
+        # b0 = (R_w - r_i)^2 - |q_i|^2;  beta_i = L(b0 / ((R_w - r_i)^2 - (R_w - R_s)^2)) if |q_i| > R_w - R_s
+        qx = px[r]
+        qy = py[r]
+        inner = Rw - radius[r]
+        inner2 = inner * inner
+        rho2 = qx * qx + qy * qy
+        band_scale = inner2 - band_outer2
+        y = (inner2 - rho2) / band_scale
+        if y < CONTACT_TOLERANCE:
+            y = 0.0
+        in_band = rho2 > band_outer2
+        if in_band:
+            one_minus = 1.0 - y
+            beta = y * (y * (y - 3.0) + 3.0)
+            dbeta_coef = (3.0 * one_minus * one_minus) * (-2.0 / band_scale)
+        else:
+            beta = 1.0
+            dbeta_coef = 0.0
+        # --- target gamma_i = |q_i - q_di|^2 / R_w^2 and cooperation f_i(G) --------------------------
+        ox = qx - tx[r]
+        oy = qy - ty[r]
+        gamma = (ox * ox + oy * oy) / ts2
+        if G <= X:
+            f = Y - cf2 * G * G + cf3 * G * G * G    # f = Y - 3Y/X^2 G^2 + 2Y/X^3 G^3
+            df = cdf1 * G + cdf2 * G * G             # f' = -6Y/X^2 G + 6Y/X^3 G^2
+        else:
+            f = 0.0
+            df = 0.0
+        # --- Phi_i = N / (N^k + G beta)^(1/k),  N = gamma + f ------------------------------------------
+        N = gamma + f
+        A = G * beta
+        D = _pow(N, k) + A
+        valid = D > 0.0
+        D_safe = D if valid else 1.0
+        D_pow = _pow(D_safe, neg_inv_k)
+        phi[r] = 1.0 if A <= 0.0 else N * D_pow
+        D_pow_m1 = D_pow / D_safe                    # D^(-1/k - 1)
+        a_N = D_pow_m1 * A                           # dPhi/dN = G beta D^(-1/k-1)
+        a_A = neg_inv_k * N * D_pow_m1               # dPhi/d(G beta)
+        if valid:
+            a_G = a_N * df + a_A * beta
+            a_beta = a_A * G
+        else:
+            a_G = 0.0
+            a_beta = 0.0
+            a_N = 0.0
+        grad[r, 0] = a_N * dgamma * ox + a_G * dGx + a_beta * dbeta_coef * qx
+        grad[r, 1] = a_N * dgamma * oy + a_G * dGy + a_beta * dbeta_coef * qy
+        state[_G, r] = G
+        state[_DGX, r] = dGx
+        state[_DGY, r] = dGy
+        state[_BETA, r] = beta
+        state[_DBETA, r] = dbeta_coef
+        state[_Y, r] = y
+        state[_BAND, r] = band_scale
+        state[_INBAND, r] = 1.0 if in_band else 0.0
+        state[_OX, r] = ox
+        state[_OY, r] = oy
+        state[_GAMMA, r] = gamma
+        state[_F, r] = f
+        state[_DF, r] = df
+        state[_N, r] = N
+        state[_A, r] = A
+        state[_D, r] = D_safe
+        state[_DPM1, r] = D_pow_m1
+        state[_AN, r] = a_N
+        state[_AA, r] = a_A
+        state[_AG, r] = a_G
+        state[_ABETA, r] = a_beta
+        state[_VALID, r] = 1.0 if valid else 0.0
+    return True, phi, grad, state, weight, start, count
+
+
+def _field_rate(px, py, start, count, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2, state, vx, vy, dvx,
+                dvy, ts2, X, cd2f1, cd2f2, k, neg_inv_k, cDpm1, dgamma):
+    """d/dt grad_i (M,2) along own velocity (vx, vy) per row and the relative velocity (dvx, dvy) =
+    d/dt (q_i - q_j) per pair: forward mode through the products with dual numbers
+    (a, a')(b, b') = (ab, a'b + ab')."""
+    rows = px.shape[0]
+    out = np.empty((rows, 2))
+    width = 0
+    for r in range(rows):
+        width = max(width, count[r])
+    t = np.empty(width)
+    t_rate = np.empty(width)
+    coef_run = np.empty(width)
+    coef_rate_run = np.empty(width)
+    before = np.empty(width)
+    before_rate = np.empty(width)
+    after = np.empty(width)
+    after_rate = np.empty(width)
+    for r in range(rows):
+        s0 = start[r]
+        n = count[r]
+        for i in range(n):
+            p = s0 + i
+            x, inv_scale = _pair_terms(p, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2)
+            one_minus = 1.0 - x
+            dL = 3.0 * one_minus * one_minus                           # L'(x)
+            # x' = 2 (q_i - q_j).(q_i - q_j)' / (R_s^2 - r_ij^2) (0 when clamped at contact); g' = L'(x) x'
+            x_rate = (dx[p] * dvx[p] + dy[p] * dvy[p]) * (2.0 * inv_scale)
+            if x <= 0.0:
+                x_rate = 0.0
+            t[i] = x * (x * (x - 3.0) + 3.0)
+            t_rate[i] = dL * x_rate
+            coef_run[i] = (2.0 * dL) * inv_scale
+            # (dg_ij/dq_i)' = 2/(R_s^2 - r_ij^2) (L''(x) x' (q_i - q_j) + L'(x) (q_i - q_j)'),  L'' = -6 (1-x)
+            coef_rate_run[i] = (2.0 * (-6.0 * (1.0 - x)) * x_rate) * inv_scale
+        value = 1.0
+        rate = 0.0
+        for i in range(n):
+            before[i] = value
+            before_rate[i] = rate
+            rate = rate * t[i] + value * t_rate[i]
+            value *= t[i]
+        value = 1.0
+        rate = 0.0
+        for i in range(n - 1, -1, -1):
+            after[i] = value
+            after_rate[i] = rate
+            rate = rate * t[i] + value * t_rate[i]
+            value *= t[i]
+        G_rate = 0.0
+        dGx_rate = 0.0
+        dGy_rate = 0.0
+        for i in range(n):
+            p = s0 + i
+            loo = before[i] * after[i]
+            loo_rate = before_rate[i] * after[i] + before[i] * after_rate[i]     # d/dt prod_{l != j} g_il
+            G_rate += loo * t_rate[i]
+            w = loo * coef_run[i]
+            w_rate = loo_rate * coef_run[i] + loo * coef_rate_run[i]
+            dGx_rate += w_rate * dx[p] + w * dvx[p]
+            dGy_rate += w_rate * dy[p] + w * dvy[p]
+        # --- rows: boundary, target, cooperation ---------------------------------------------------------
+        qx = px[r]
+        qy = py[r]
+        G = state[_G, r]
+        dGx = state[_DGX, r]
+        dGy = state[_DGY, r]
+        beta = state[_BETA, r]
+        dbeta_coef = state[_DBETA, r]
+        y = state[_Y, r]
+        band_scale = state[_BAND, r]
+        in_band = state[_INBAND, r] != 0.0
+        ox = state[_OX, r]
+        oy = state[_OY, r]
+        df = state[_DF, r]
+        N = state[_N, r]
+        A = state[_A, r]
+        D = state[_D, r]
+        D_pow_m1 = state[_DPM1, r]
+        a_N = state[_AN, r]
+        a_A = state[_AA, r]
+        a_G = state[_AG, r]
+        a_beta = state[_ABETA, r]
+        valid = state[_VALID, r] != 0.0
+        vxr = vx[r]
+        vyr = vy[r]
+        if in_band and y > 0.0:
+            y_rate = -2.0 * (qx * vxr + qy * vyr) / band_scale
+        else:
+            y_rate = 0.0
+        if in_band:
+            one_minus = 1.0 - y
+            beta_rate = 3.0 * one_minus * one_minus * y_rate                   # L'(y) y'
+            dbeta_coef_rate = -6.0 * (1.0 - y) * y_rate * (-2.0 / band_scale)   # L''(y) y' (-2 / band)
+        else:
+            beta_rate = 0.0
+            dbeta_coef_rate = 0.0
+        gamma_rate = 2.0 * (ox * vxr + oy * vyr) / ts2
+        d2f = cd2f1 + cd2f2 * G if G <= X else 0.0                            # f''(G)
+        f_rate = df * G_rate
+        df_rate = d2f * G_rate
+        # a_N = A D^(-1/k-1), a_A = -N D^(-1/k-1)/k, a_G = a_N f' + a_A beta, a_beta = a_A G
+        N_rate = gamma_rate + f_rate
+        A_rate = G_rate * beta + G * beta_rate
+        D_rate = k * _pow(N, k - 1.0) * N_rate + A_rate
+        D_pow_m1_rate = cDpm1 * D_pow_m1 * D_rate / D
+        a_N_rate = D_pow_m1_rate * A + D_pow_m1 * A_rate
+        a_A_rate = neg_inv_k * (N_rate * D_pow_m1 + N * D_pow_m1_rate)
+        a_G_rate = a_N_rate * df + a_N * df_rate + a_A_rate * beta + a_A * beta_rate
+        a_beta_rate = a_A_rate * G + a_A * G_rate
+        if not valid:
+            a_N_rate = 0.0
+            a_G_rate = 0.0
+            a_beta_rate = 0.0
+        out[r, 0] = (a_N_rate * dgamma * ox + a_N * dgamma * vxr + a_G_rate * dGx + a_G * dGx_rate
+                     + a_beta_rate * dbeta_coef * qx + a_beta * (dbeta_coef_rate * qx + dbeta_coef * vxr))
+        out[r, 1] = (a_N_rate * dgamma * oy + a_N * dgamma * vyr + a_G_rate * dGy + a_G * dGy_rate
+                     + a_beta_rate * dbeta_coef * qy + a_beta * (dbeta_coef_rate * qy + dbeta_coef * vyr))
+    return out
+
+
+def _other_rate(start, count, weight, dx, dy, vx, vy, a_G):
+    """sum_j (dPhi_i/dq_j) . v_j = -dPhi/dG_i sum_j loo_ij coef_ij (q_i - q_j) . v_j per row."""
+    rows = start.shape[0]
+    out = np.empty(rows)
+    for r in range(rows):
+        total = 0.0
+        for p in range(start[r], start[r] + count[r]):
+            total += weight[p] * (dx[p] * vx[p] + dy[p] * vy[p])
+        out[r] = -a_G[r] * total
+    return out
+
+
+def _breach(rx, ry, vx, vy, length, need2):
+    """One straight phase r(s) = r + v s, s in [0, length]: min |r(s)|^2 (closest point of approach)
+    and the first s with |r(s)|^2 < need2 (inf if none; 0 if already inside)."""
+    vv = vx * vx + vy * vy
+    rv = rx * vx + ry * vy
+    s = -rv / vv if vv > 0.0 else 0.0
+    s = _np_min(_np_max(s, 0.0), length)             # np.clip(s, 0, length)
+    cx = rx + vx * s
+    cy = ry + vy * s
+    c = rx * rx + ry * ry - need2
+    disc = rv * rv - vv * c
+    if c <= 0.0:
+        entry = 0.0
+    elif vv > 0.0 and disc >= 0.0 and rv < 0.0:
+        enter = (-rv - math.sqrt(_np_max(disc, 0.0))) / vv
+        entry = enter if enter <= length else math.inf
+    else:
+        entry = math.inf
+    return cx * cx + cy * cy, entry
+
+
+def _threat_at(t, h, v, w, radius, cos_h, sin_h, cos_m, sin_m):
+    """Where a turning threat is after t s: along its present turn for THREAT_TURN_MEMORY s at most,
+    then straight (exact arc, then line); cos_m, sin_m: its heading once the turn ends."""
+    if t >= THREAT_TURN_MEMORY:
+        cos_f = cos_m
+        sin_f = sin_m
+    else:
+        final = h + w * _np_min(t, THREAT_TURN_MEMORY)
+        sin_f = math.sin(final)
+        cos_f = math.cos(final)
+    straight = v * _np_max(t - THREAT_TURN_MEMORY, 0.0)
+    return radius * (sin_f - sin_h) + straight * cos_f, radius * (cos_h - cos_f) + straight * sin_f
+
+
+def _nearest_approach(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, dx, dy,
+                      vjx, vjy, need2, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn):
+    """(P, K) best d2, entry time, end d2 (resolution.nearest_approach, per element).  Own arrays are
+    (R, K) or (R, 1) (broadcast along the candidates)."""
+    P = owner_row.shape[0]
+    R = t_mid.shape[0]
+    best = np.empty((P, K))
+    entry = np.empty((P, K))
+    end = np.empty((P, K))
+    cT = T.shape[1] > 1
+    cm = t_mid.shape[1] > 1
+    ce = t_end.shape[1] > 1
+    cmx = mid_x.shape[1] > 1
+    cmy = mid_y.shape[1] > 1
+    cex = end_x.shape[1] > 1
+    cey = end_y.shape[1] > 1
+    # own velocity on the new heading, once per row and candidate: V cos(psi_end), V sin(psi_end)
+    v3x_row = np.empty((R, K))
+    v3y_row = np.empty((R, K))
+    cs = mean_speed.shape[1] > 1
+    cpsi = psi_end.shape[1] > 1
+    for o in range(R):
+        for k in range(K):
+            speed = mean_speed[o, k if cs else 0]
+            heading = psi_end[o, k if cpsi else 0]
+            v3x_row[o, k] = speed * math.cos(heading)
+            v3y_row[o, k] = speed * math.sin(heading)
+    for p in range(P):
+        o = owner_row[p]
+        r0x = dx[p]
+        r0y = dy[p]
+        n2 = need2[p]
+        recip = has_twice and twice[p]
+        if recip:
+            vx0 = vel_x[o]
+            vy0 = vel_y[o]
+        else:
+            vx0 = 0.0
+            vy0 = 0.0
+        turning = False
+        h = 0.0
+        v = 0.0
+        w = 0.0
+        cos_h = 0.0
+        sin_h = 0.0
+        cos_m = 0.0
+        sin_m = 0.0
+        radius = 0.0
+        if has_turn:
+            h = psi_j[p]
+            v = speed_j[p]
+            w = w_j[p]
+            cos_h = math.cos(h)
+            sin_h = math.sin(h)
+            turning = abs(w) > TURNING_RATE
+            if turning:
+                radius = v / w
+                final = h + w * THREAT_TURN_MEMORY
+                cos_m = math.cos(final)
+                sin_m = math.sin(final)
+        ux = vjx[p]
+        uy = vjy[p]
+        for k in range(K):
+            tm = t_mid[o, k if cm else 0]
+            te = t_end[o, k if ce else 0]
+            TT = T[o, k if cT else 0]
+            mx = mid_x[o, k if cmx else 0]
+            my = mid_y[o, k if cmy else 0]
+            ex = end_x[o, k if cex else 0]
+            ey = end_y[o, k if cey else 0]
+            v3x_own = v3x_row[o, k]
+            v3y_own = v3y_row[o, k]
+            if recip:
+                # each of an equal-class pair takes half: own change of path counts twice
+                mx = 2.0 * mx - vx0 * tm
+                my = 2.0 * my - vy0 * tm
+                ex = 2.0 * ex - vx0 * te
+                ey = 2.0 * ey - vy0 * te
+                v3x_own = 2.0 * v3x_own - vx0
+                v3y_own = 2.0 * v3y_own - vy0
+            # the threat's displacement at the phase ends
+            if not has_turn:
+                j1x = ux * tm
+                j1y = uy * tm
+                j2x = ux * te
+                j2y = uy * te
+                j3x = ux * TT
+                j3y = uy * TT
+            elif not turning:
+                j1x = (v * tm) * cos_h
+                j1y = (v * tm) * sin_h
+                j2x = (v * te) * cos_h
+                j2y = (v * te) * sin_h
+                j3x = (v * TT) * cos_h
+                j3y = (v * TT) * sin_h
+            else:
+                j1x, j1y = _threat_at(tm, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
+                j2x, j2y = _threat_at(te, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
+                j3x, j3y = _threat_at(TT, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
+            inv1 = 1.0 / tm if tm > 0 else 0.0
+            inv2 = 1.0 / (te - tm) if te > tm else 0.0
+            inv3 = 1.0 / (TT - te) if TT > te else 0.0
+            # phase 1: chord 0 -> t_mid
+            b, e = _breach(r0x, r0y, (mx - j1x) * inv1, (my - j1y) * inv1, tm, n2)
+            # phase 2: chord t_mid -> t_end
+            r1x = r0x + mx - j1x
+            r1y = r0y + my - j1y
+            d2, e2 = _breach(r1x, r1y, ((ex - mx) - (j2x - j1x)) * inv2, ((ey - my) - (j2y - j1y)) * inv2,
+                             te - tm, n2)
+            b = _np_min(b, d2)
+            e = _np_min(e, tm + e2)
+            # phase 3: straight on the new heading t_end -> T
+            r2x = r0x + ex - j2x
+            r2y = r0y + ey - j2y
+            v3x = v3x_own - (j3x - j2x) * inv3
+            v3y = v3y_own - (j3y - j2y) * inv3
+            d2, e3 = _breach(r2x, r2y, v3x, v3y, TT - te, n2)
+            best[p, k] = _np_min(b, d2)
+            entry[p, k] = _np_min(e, te + e3)
+            fx = r2x + v3x * (TT - te)
+            fy = r2y + v3y * (TT - te)
+            end[p, k] = fx * fx + fy * fy
+    return best, entry, end
+
+
+_KERNELS = ("_pow", "_np_min", "_np_max", "_row_runs", "_pair_terms", "_field_forward", "_field_rate",
+            "_other_rate", "_breach", "_threat_at", "_nearest_approach")
+_compiled = {"done": False}
+
+
+def ensure_compiled() -> None:
+    """Wrap the kernels in numba.njit(cache=True) (once per process; fastmath off)."""
+    if _compiled["done"]:
+        return
+    if not _import_numba():
+        raise RuntimeError(f"numba cannot be imported ({_numba_status['error']})")
+    import numba
+    with _lock:
+        if not _compiled["done"]:
+            scope = globals()
+            for name in _KERNELS:
+                scope[name] = numba.njit(cache=True, fastmath=False, nogil=True)(scope[name])
+            _compiled["done"] = True
+
+
+# ------------------------------------------------------------------------------------------------------
+# Python-level wrappers
+# ------------------------------------------------------------------------------------------------------
+
+def _f64(a: Any) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _i64(a: Any) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
+_EMPTY = np.zeros(0)
+
+
+def _constants(params: Any) -> dict[str, float]:
+    """The scalars of the field, computed exactly as the numpy code computes them."""
+    R_w, R_s, k = params.workspace_radius, params.sensing_radius, params.k
+    X, Y = params.coop_threshold, params.coop_max
+    return dict(buffer=float(params.separation_buffer), Rs2=R_s * R_s, Rw=float(R_w),
+                band_outer2=(R_w - R_s) ** 2, ts2=params.target_scale ** 2, X=float(X), Y=float(Y),
+                cf2=3.0 * Y / X**2, cf3=2.0 * Y / X**3, cdf1=-6.0 * Y / X**2, cdf2=6.0 * Y / X**3,
+                cd2f1=-6.0 * Y / X**2, cd2f2=12.0 * Y / X**3, k=float(k), neg_inv_k=-1.0 / k,
+                cDpm1=-1.0 / k - 1.0, dgamma=2.0 / params.target_scale**2)
+
+
+def field_forward(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarray, radius: np.ndarray,
+                  owner: np.ndarray, slot: np.ndarray, dx: np.ndarray, dy: np.ndarray, radius_sum: np.ndarray,
+                  params: Any, dist2: np.ndarray | None = None) -> dict[str, Any] | None:
+    """The compiled field_kernel_xy: a dict with phi (M,), grad (M,2), weight (P,) = loo_ij coef_ij,
+    state (len(ROW_STATE), M), the row runs (start, count) and the inputs field_rate needs again;
+    None when the pairs are not in owner runs (the caller then uses numpy)."""
+    ensure_compiled()
+    c = _constants(params)
+    arrays = dict(px=_f64(px), py=_f64(py), dx=_f64(dx), dy=_f64(dy), radius_sum=_f64(radius_sum),
+                  dist2=_EMPTY if dist2 is None else _f64(dist2))
+    has_dist2 = dist2 is not None
+    ok, phi, grad, state, weight, start, count = _field_forward(
+        arrays["px"], arrays["py"], _f64(tx), _f64(ty), _f64(radius), _i64(owner), _i64(slot), arrays["dx"],
+        arrays["dy"], arrays["radius_sum"], arrays["dist2"], has_dist2, c["buffer"], c["Rs2"], c["Rw"],
+        c["band_outer2"], c["ts2"], c["X"], c["Y"], c["cf2"], c["cf3"], c["cdf1"], c["cdf2"], c["k"],
+        c["neg_inv_k"], c["dgamma"])
+    if not ok:
+        return None
+    return dict(arrays, phi=phi, grad=grad, weight=weight, state=state, start=start, count=count,
+                has_dist2=has_dist2, constants=c)
+
+
+def field_rate(forward: dict[str, Any], params: Any, vx: np.ndarray, vy: np.ndarray, dvx: np.ndarray,
+               dvy: np.ndarray) -> np.ndarray:
+    """The compiled field_rate: d/dt grad_i (M,2) from what field_forward returned.  As in the numpy
+    field_rate, the pair geometry is the forward evaluation's and the row constants (k, X, Y, the
+    target scale) are ``params``'."""
+    f, pair, c = forward, forward["constants"], _constants(params)
+    return _field_rate(f["px"], f["py"], f["start"], f["count"], f["dx"], f["dy"], f["radius_sum"], f["dist2"],
+                       f["has_dist2"], pair["buffer"], pair["Rs2"], f["state"], _f64(vx), _f64(vy), _f64(dvx),
+                       _f64(dvy), c["ts2"], c["X"], c["cd2f1"], c["cd2f2"], c["k"], c["neg_inv_k"], c["cDpm1"],
+                       c["dgamma"])
+
+
+def other_rate(forward: dict[str, Any], vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
+    """The compiled FieldResult.other_rate: sum_j (dPhi_i/dq_j) . v_j per row."""
+    f = forward
+    return _other_rate(f["start"], f["count"], f["weight"], f["dx"], f["dy"], _f64(vx), _f64(vy),
+                       f["state"][_AG])
+
+
+def _own_2d(a: Any, shape: tuple[int, int]) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim == 2 and a.shape[0] == shape[0] and a.shape[1] in (1, shape[1]):
+        return np.ascontiguousarray(a)
+    return np.ascontiguousarray(np.broadcast_to(a, shape))
+
+
+def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray, vjx: np.ndarray,
+                     vjy: np.ndarray, need2: np.ndarray, reciprocal: np.ndarray | None = None,
+                     velocity: tuple[np.ndarray, np.ndarray] | None = None,
+                     threat_turn: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """resolution.nearest_approach, compiled: (P, K) squared nearest predicted distance over the
+    look-ahead, the time it first drops below sqrt(need2) (inf: never within T), and the squared
+    distance at the end of the look-ahead.  Same arguments, same values."""
+    ensure_compiled()
+    t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end = own
+    parts = (t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end)
+    shape = np.broadcast_shapes(*(np.shape(a) for a in parts))
+    if len(shape) != 2:
+        raise ValueError(f"own path arrays must broadcast to (rows, candidates), not {shape}")
+    own2 = [_own_2d(a, shape) for a in parts]
+    has_twice = reciprocal is not None and bool(np.any(reciprocal))
+    if has_twice:
+        if velocity is None:
+            raise ValueError("reciprocal pairs need the rows' present velocity")
+        twice = np.ascontiguousarray(reciprocal, dtype=np.bool_)
+        vel_x, vel_y = _f64(velocity[0]), _f64(velocity[1])
+    else:
+        twice, vel_x, vel_y = np.zeros(0, dtype=np.bool_), _EMPTY, _EMPTY
+    has_turn = threat_turn is not None
+    psi_j, speed_j, w_j = (_f64(a) for a in threat_turn) if has_turn else (_EMPTY, _EMPTY, _EMPTY)
+    return _nearest_approach(*own2, int(shape[1]), _i64(owner_row), _f64(dx), _f64(dy), _f64(vjx), _f64(vjy),
+                             _f64(need2), twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn)

@@ -1,0 +1,372 @@
+"""The compiled kernels (nav_core.compiled) against the numpy reference, on random worlds and pair lists.
+
+Field: Phi_i, grad_i, dPhi_i/dq_j, sum_j dPhi_i/dq_j . v_j and the forward-mode rate of grad_i
+(field_rate) agree to 1e-12 relative; filter geometry (resolution.nearest_approach): best d2, entry
+time and end d2 agree to 1e-12 relative (infinities exactly).  Near zero, a value is compared
+against the size of the terms it is a sum of (an absolute floor of 1e-12 x that size): numpy's
+SIMD pow differs from the C library's by an ulp now and then, and a sum that cancels keeps that
+ulp of its largest term.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+pytest.importorskip("numba", reason="numba is not installed: nav_core.compiled falls back to numpy, nothing to compare")
+
+from nav_core import NFParams, compiled, evaluate_field_pairs, resolution  # noqa: E402
+from nav_core import field as nf  # noqa: E402
+from nav_core.envelope import RowEnvelope  # noqa: E402
+from nav_core.field import field_at_points  # noqa: E402
+
+RTOL = 1e-12
+SETTINGS = settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def assert_close(got: np.ndarray, ref: np.ndarray, scale: np.ndarray | float, what: str,
+                 same_dtype: bool = True) -> None:
+    """|got - ref| <= 1e-12 (|ref| + scale) elementwise; inf/nan in the same places."""
+    got, ref = np.asarray(got), np.asarray(ref)
+    assert got.shape == ref.shape, (what, got.shape, ref.shape)
+    assert got.dtype == ref.dtype or not same_dtype, (what, got.dtype, ref.dtype)
+    finite = np.isfinite(ref)
+    assert np.array_equal(np.isfinite(got), finite), what
+    assert np.array_equal(got[~finite], ref[~finite], equal_nan=True), what
+    bound = RTOL * (np.abs(ref) + np.broadcast_to(scale, ref.shape))
+    err = np.abs(np.where(finite, got, 0.0) - np.where(finite, ref, 0.0))
+    bad = finite & ~(err <= bound)
+    assert not bad.any(), (what, int(bad.sum()), float(np.max(np.where(finite, err / np.maximum(bound, 1e-300), 0))))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# random worlds for the field
+# ---------------------------------------------------------------------------------------------------------
+
+@st.composite
+def worlds(draw):
+    """Rows and owner-sorted pairs: empty rows, contact (Phi = 1 exactly), overlap, pairs beyond R_s,
+    rows in the boundary band and touching the boundary, zero velocities, dist2 given or not."""
+    seed = draw(st.integers(0, 2**32 - 1))
+    rows = draw(st.integers(0, 40))
+    width = draw(st.integers(0, 12))
+    k = draw(st.sampled_from([1.0, 2.0, 3.0, 4.0, 2.5, 8.0]))
+    buffer = draw(st.sampled_from([0.0, 0.0, 0.3]))
+    scale = draw(st.sampled_from([None, 40.0]))
+    with_dist2 = draw(st.booleans())
+    rng = np.random.default_rng(seed)
+    R_w, R_s = 20.0, float(rng.uniform(2.0, 5.0))
+    params = NFParams(workspace_radius=R_w, sensing_radius=R_s, k=k, coop_threshold=0.3, coop_max=0.05,
+                      separation_buffer=buffer, target_distance_scale=scale)
+    radius = rng.uniform(0.2, 0.8, rows)
+    rho = np.where(rng.random(rows) < 0.3, rng.uniform(R_w - R_s, R_w - radius), rng.uniform(0, R_w - R_s, rows))
+    rho = np.where(rng.random(rows) < 0.05, R_w - radius, rho)                   # touching the boundary
+    ang = rng.uniform(-np.pi, np.pi, rows)
+    px, py = rho * np.cos(ang), rho * np.sin(ang)
+    tx, ty = rng.uniform(-15, 15, (2, rows))
+    tx = np.where(rng.random(rows) < 0.05, px, tx)                               # at the target
+    counts = rng.integers(0, width + 1, rows) if rows else np.zeros(0, dtype=np.int64)
+    counts[rng.random(rows) < 0.3] = 0                                          # rows with no pairs
+    owner = np.repeat(np.arange(rows), counts).astype(np.int64)
+    P = owner.size
+    slot = np.arange(P, dtype=np.int64) - (np.cumsum(counts) - counts).repeat(counts)
+    radius_sum = radius[owner] + rng.uniform(0.2, 0.8, P)
+    rij = radius_sum + buffer
+    kind = rng.random(P)
+    dist = np.where(kind < 0.7, rng.uniform(rij, R_s), rng.uniform(R_s, 1.3 * R_s, P))   # beyond R_s too
+    dist = np.where(kind > 0.95, rng.uniform(0.5, 1.0, P) * rij, dist)                     # overlap
+    theta = rng.uniform(-np.pi, np.pi, P)
+    dx, dy = dist * np.cos(theta), dist * np.sin(theta)
+    contact = (kind > 0.9) & (kind <= 0.95)
+    dx, dy = np.where(contact, rij, dx), np.where(contact, 0.0, dy)                 # |q_i - q_j| = r_ij exactly
+    dist2 = dx * dx + dy * dy if with_dist2 else None
+    vx, vy = rng.normal(0, 1, (2, rows)) * (rng.random(rows) > 0.1)
+    dvx, dvy = rng.normal(0, 1, (2, P)) * (rng.random(P) > 0.1)                     # zero relative velocity
+    vjx, vjy = rng.normal(0, 1, (2, P))
+    return dict(params=params, args=(px, py, tx, ty, radius, owner, slot, width, dx, dy, radius_sum),
+                dist2=dist2, counts=counts, v=(vx, vy), dv=(dvx, dvy), vj=(vjx, vjy))
+
+
+def both(world):
+    args, params = world["args"], world["params"]
+    ref = nf.field_kernel_xy_numpy(*args, params, dist2=world["dist2"], counts=world["counts"])
+    forward = compiled.field_forward(*args[:7], *args[8:], params, dist2=world["dist2"])
+    assert forward is not None
+    got = nf.FieldResult(phi=forward["phi"], grad=forward["grad"], obstacle_product=forward["state"][0],
+                         boundary=forward["state"][3], primal=nf._CompiledPrimal(forward, args[5]))
+    return got, ref
+
+
+def row_scale(values: np.ndarray) -> np.ndarray:
+    """Per row, the size of the row (a component near 0 next to a large one is compared to it)."""
+    return np.broadcast_to(np.max(np.abs(values), axis=1, keepdims=True), values.shape)
+
+
+@SETTINGS
+@given(worlds())
+def test_field_matches_numpy(world):
+    got, ref = both(world)
+    assert_close(got.phi, ref.phi, 1e-16, "Phi")
+    assert_close(got.obstacle_product, ref.obstacle_product, 1e-16, "G")
+    assert_close(got.boundary, ref.boundary, 1e-16, "beta")
+    # grad_i = a_N dgamma (q_i - q_di) + a_G grad G + a_beta dbeta q_i: compared with its terms' size
+    p = ref.primal
+    terms = (np.abs(p.a_N * 2.0 / world["params"].target_scale**2) * np.hypot(p.ox, p.oy)
+             + np.abs(p.a_G) * nf._segment_sum(np.abs(p.weight) * np.hypot(p.dx, p.dy), p.owner, p.px.size)
+             + np.abs(p.a_beta * p.dbeta_coef) * np.hypot(p.px, p.py))[:, None]
+    assert_close(got.grad, ref.grad, np.maximum(row_scale(ref.grad), terms), "grad")
+    assert_close(got.grad_other, ref.grad_other, row_scale(ref.grad_other), "dPhi_i/dq_j")
+    for name in ("gamma", "G", "beta", "N", "a_G", "a_beta", "a_N", "dGx", "dGy"):
+        # (numpy's dGx is int64 zeros when there is no pair at all: bincount of nothing)
+        assert_close(getattr(got.primal, name), getattr(ref.primal, name), 1e-16, name, same_dtype=False)
+    assert np.array_equal(got.primal.in_band, ref.primal.in_band)
+    assert np.array_equal(got.primal.valid, ref.primal.valid)
+    # contact or touching the boundary: Phi is exactly 1 in both
+    assert np.array_equal(got.phi == 1.0, ref.phi == 1.0)
+
+
+@SETTINGS
+@given(worlds())
+def test_rates_match_numpy(world):
+    got, ref = both(world)
+    params = world["params"]
+    vjx, vjy = world["vj"]
+    p = ref.primal
+    other_terms = np.abs(p.a_G) * nf._segment_sum(np.abs(p.weight) * (np.abs(p.dx * vjx) + np.abs(p.dy * vjy)),
+                                                  p.owner, p.px.size)
+    assert_close(got.other_rate(vjx, vjy), ref.other_rate(vjx, vjy), other_terms, "sum_j dPhi_i/dq_j . v_j")
+    rate_ref = nf.field_rate_numpy(ref, params, *world["v"], *world["dv"])
+    rate_got = nf.field_rate(got, params, *world["v"], *world["dv"])
+    # the rate is a sum of products of the forward quantities and their rates: compared with the size
+    # of the row's rate and of the row's gradient rate-scaled (|grad| |v| / length)
+    speed = np.hypot(*world["v"])[:, None] + 1.0
+    grad_scale = row_scale(ref.grad) * speed / world["params"].sensing_radius
+    assert_close(rate_got, rate_ref, np.maximum(row_scale(rate_ref), grad_scale), "d/dt grad_i")
+
+
+def test_empty_world_and_no_pairs():
+    params = NFParams(workspace_radius=20.0, sensing_radius=3.0)
+    e = np.zeros(0)
+    ei = np.zeros(0, dtype=np.int64)
+    for rows in (0, 3):
+        px = np.linspace(-5, 5, rows)
+        args = (px, px.copy(), px[::-1].copy(), px.copy(), np.full(rows, 0.5), ei, ei, 0, e, e, e)
+        ref = nf.field_kernel_xy_numpy(*args, params)
+        forward = compiled.field_forward(*args[:7], *args[8:], params)
+        assert_close(forward["phi"], ref.phi, 1e-16, "Phi")
+        assert_close(forward["grad"], ref.grad, 1e-16, "grad")
+        assert np.all(forward["state"][0] == 1.0)                      # G_i = 1 with no close threat
+        got = nf.FieldResult(phi=forward["phi"], grad=forward["grad"], obstacle_product=forward["state"][0],
+                             boundary=forward["state"][3], primal=nf._CompiledPrimal(forward, ei))
+        v = np.ones(rows)
+        assert_close(nf.field_rate(got, params, v, v, e, e), nf.field_rate_numpy(ref, params, v, v, e, e), 1e-16,
+                     "rate")
+        assert_close(got.other_rate(e, e), ref.other_rate(e, e), 1e-16, "other rate")
+        assert got.grad_other.shape == (0, 2)
+
+
+def test_contact_reads_one_exactly():
+    """|q_i - q_j| = r_ij (with and without the separation buffer), and a row touching the workspace
+    boundary: Phi_i == 1 exactly on both kernels, and the same gradient and rate."""
+    for buffer in (0.0, 0.25):
+        params = NFParams(workspace_radius=20.0, sensing_radius=3.0, separation_buffer=buffer)
+        px = np.array([0.0, 5.0, 19.5, -3.0])
+        py = np.array([0.0, 1.0, 0.0, 2.0])
+        radius = np.full(4, 0.5)
+        owner = np.array([0, 0, 1, 3], dtype=np.int64)
+        slot = np.array([0, 1, 0, 0], dtype=np.int64)
+        radius_sum = np.full(4, 1.0)
+        rij = 1.0 + buffer
+        dx = np.array([rij, 2.0, 1.5, 0.0])
+        dy = np.array([0.0, 0.5, 0.0, -rij])
+        args = (px, py, np.full(4, 7.0), np.full(4, -7.0), radius, owner, slot, 2, dx, dy, radius_sum)
+        ref = nf.field_kernel_xy_numpy(*args, params)
+        forward = compiled.field_forward(*args[:7], *args[8:], params)
+        assert np.array_equal(ref.phi == 1.0, [True, False, True, True])     # row 2: |q| = R_w - r_i
+        assert np.array_equal(forward["phi"], ref.phi)
+        got = nf.FieldResult(phi=forward["phi"], grad=forward["grad"], obstacle_product=forward["state"][0],
+                             boundary=forward["state"][3], primal=nf._CompiledPrimal(forward, owner))
+        assert_close(got.grad, ref.grad, row_scale(ref.grad), "grad")
+        v, dv = np.array([1.0, -1.0, 0.0, 2.0]), np.array([0.3, 0.0, -1.0, 1.0])
+        assert_close(nf.field_rate(got, params, v, v, dv, dv), nf.field_rate_numpy(ref, params, v, v, dv, dv),
+                     row_scale(nf.field_rate_numpy(ref, params, v, v, dv, dv)), "rate")
+
+
+def test_unsorted_pairs_fall_back_to_numpy(monkeypatch):
+    monkeypatch.setenv(compiled.KERNEL_ENV, "numba")
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-8, 8, (30, 2))
+    params = NFParams(workspace_radius=20.0, sensing_radius=4.0)
+    res = evaluate_field_pairs(q, np.full(30, 0.3), np.ones(30, dtype=np.int64), np.zeros((30, 2)), params)
+    pairs = res.pairs
+    order = rng.permutation(pairs.size)
+    o = pairs.owner[order]
+    delta = q[o] - q[pairs.other[order]]
+    args = (q[:, 0].copy(), q[:, 1].copy(), np.zeros(30), np.zeros(30), np.full(30, 0.3), o, pairs.slot[order],
+            pairs.width, delta[:, 0].copy(), delta[:, 1].copy(), np.full(pairs.size, 0.6), params)
+    assert compiled.field_forward(*args[:7], *args[8:-1], params) is None
+    got = nf.field_kernel_xy(*args)
+    assert isinstance(got.primal, nf._Primal)                   # the numpy kernel handled it
+    assert_close(got.phi, nf.field_kernel_xy_numpy(*args).phi, 0.0, "Phi")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the selection and the public entry points
+# ---------------------------------------------------------------------------------------------------------
+
+def test_kernel_selection(monkeypatch):
+    monkeypatch.delenv(compiled.KERNEL_ENV, raising=False)
+    assert compiled.kernel_name() == "numba" and compiled.AVAILABLE
+    monkeypatch.setenv(compiled.KERNEL_ENV, "NumPy")
+    assert compiled.kernel_name() == "numpy"
+    monkeypatch.setenv(compiled.KERNEL_ENV, "fortran")
+    with pytest.raises(ValueError, match="NFATC_KERNEL"):
+        compiled.kernel_name()
+    # numba asked for explicitly but not importable: a clear error; unset: numpy
+    monkeypatch.setitem(compiled._numba_status, "tried", True)
+    monkeypatch.setitem(compiled._numba_status, "available", False)
+    monkeypatch.setitem(compiled._numba_status, "error", "ImportError: No module named 'numba'")
+    monkeypatch.setenv(compiled.KERNEL_ENV, "numba")
+    with pytest.raises(RuntimeError, match="numba cannot be imported"):
+        compiled.kernel_name()
+    monkeypatch.delenv(compiled.KERNEL_ENV)
+    assert compiled.kernel_name() == "numpy"
+
+
+def _public(monkeypatch, kernel: str, seed: int):
+    monkeypatch.setenv(compiled.KERNEL_ENV, kernel)
+    rng = np.random.default_rng(seed)
+    n = 60
+    q = rng.uniform(-17, 17, (n, 2))
+    radius = rng.uniform(0.2, 0.4, n)
+    priority = rng.integers(0, 4, n)
+    target = rng.uniform(-15, 15, (n, 2))
+    params = NFParams(workspace_radius=20.0, sensing_radius=4.0)
+    res = evaluate_field_pairs(q, radius, priority, target, params)
+    pts = field_at_points(0, rng.uniform(-10, 10, (50, 2)), q, radius, np.full(n, 2), target, params)
+    return res, pts
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_public_entry_points_agree_under_both_kernels(monkeypatch, seed):
+    a, pa = _public(monkeypatch, "numpy", seed)
+    b, pb = _public(monkeypatch, "numba", seed)
+    assert isinstance(a.primal, nf._Primal) and isinstance(b.primal, nf._CompiledPrimal)
+    assert np.array_equal(a.pairs.owner, b.pairs.owner)
+    for x, y in ((a, b), (pa, pb)):
+        assert_close(y.phi, x.phi, 1e-16, "Phi")
+        assert_close(y.grad, x.grad, row_scale(x.grad), "grad")
+        assert_close(y.primal.gamma, x.primal.gamma, 1e-16, "gamma")    # server/figures.py reads it
+    with pytest.raises(AttributeError, match="NFATC_KERNEL=numpy"):
+        b.primal.loo
+
+
+def test_extended_precision_stays_on_numpy(monkeypatch):
+    monkeypatch.setenv(compiled.KERNEL_ENV, "numba")
+    q = np.array([[0.0, 0.0], [1.5, 0.2]], dtype=np.longdouble)
+    res = nf.field_kernel(q, np.zeros((2, 2), dtype=np.longdouble), np.full(2, 0.3, dtype=np.longdouble),
+                          np.array([0, 1]), np.array([0, 0]), 1, q[[0, 1]] - q[[1, 0]],
+                          np.full(2, 0.6, dtype=np.longdouble), NFParams(workspace_radius=20.0, sensing_radius=3.0))
+    assert res.phi.dtype == np.longdouble and isinstance(res.primal, nf._Primal)
+
+
+def test_engine_runs_alike_on_both_kernels(monkeypatch):
+    """A short run of a bundled scenario (paper law) flies the same trajectories on both kernels."""
+    from nav_core.scenario import build_simulation, load_scenario
+
+    tracks = []
+    for kernel in ("numpy", "numba"):
+        monkeypatch.setenv(compiled.KERNEL_ENV, kernel)
+        sim = build_simulation(load_scenario("stream_crossing"))
+        for _ in range(40):
+            sim.step()
+        tracks.append(sim.world.position.copy())
+    scale = np.max(np.abs(tracks[0]))
+    assert np.max(np.abs(tracks[0] - tracks[1])) <= 1e-9 * scale
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the filter geometry
+# ---------------------------------------------------------------------------------------------------------
+
+@st.composite
+def encounters(draw):
+    """Own paths from resolution._own_path (horizon 0 for some rows, infinite acceleration limits for
+    some), pairs sorted by owner, zero relative velocity, reciprocal pairs, turning threats."""
+    seed = draw(st.integers(0, 2**32 - 1))
+    R = draw(st.integers(1, 12))
+    K = draw(st.integers(1, 9))
+    P = draw(st.integers(0, 60))
+    use_recip = draw(st.booleans())
+    use_turn = draw(st.booleans())
+    rng = np.random.default_rng(seed)
+    heading = rng.uniform(-np.pi, np.pi, R)
+    speed = rng.uniform(100, 250, R)
+    unlimited = rng.random(R) < 0.3
+    env = RowEnvelope(speed_min=np.full(R, 80.0), speed_max=np.full(R, 300.0),
+                      accel=np.where(unlimited, np.inf, rng.uniform(0.5, 2, R)),
+                      decel=np.where(unlimited, np.inf, rng.uniform(0.5, 2, R)),
+                      bank=np.full(R, np.nan), turn_cap=rng.uniform(0.01, 0.06, R), forward_only=np.ones(R, bool),
+                      gravity=None, roll_time=float(rng.choice([0.0, 4.0])))
+    horizon = np.where(rng.random(R) < 0.15, 0.0, rng.uniform(20, 300, R))
+    cand_heading = heading[:, None] + rng.uniform(-np.pi, np.pi, (R, K))
+    cand_heading[:, 0] = heading                                  # keep the heading (no turn)
+    cand_speed = np.where(rng.random((R, K)) < 0.3, speed[:, None], rng.uniform(80, 300, (R, K)))
+    turn_now = rng.normal(0, 0.01, R)
+    own = resolution._own_path(heading, speed, env.turn_cap, cand_heading, cand_speed, env, horizon, np.arange(R),
+                               turn_now)
+    owner = np.sort(rng.integers(0, R, P))
+    dist = rng.uniform(0, 40000, P)
+    theta = rng.uniform(-np.pi, np.pi, P)
+    dx, dy = dist * np.cos(theta), dist * np.sin(theta)
+    vel = (speed * np.cos(heading), speed * np.sin(heading))
+    vjx, vjy = rng.normal(0, 200, (2, P))
+    same = rng.random(P) < 0.2                                    # zero relative velocity (present motion)
+    vjx, vjy = np.where(same, vel[0][owner], vjx), np.where(same, vel[1][owner], vjy)
+    need2 = rng.uniform(2000, 10000, P) ** 2
+    inside = rng.random(P) < 0.1
+    dx = np.where(inside, 0.5 * np.sqrt(need2), dx)              # already inside the margin
+    recip = (rng.random(P) < 0.5) if use_recip else None
+    threat_turn = None
+    if use_turn:
+        w = np.where(rng.random(P) < 0.5, 0.0, rng.normal(0, 0.03, P))
+        threat_turn = (rng.uniform(-np.pi, np.pi, P), rng.uniform(100, 250, P), w)
+    return (own, owner, dx, dy, vjx, vjy, need2, recip, vel if use_recip else None, threat_turn)
+
+
+@SETTINGS
+@given(encounters())
+def test_nearest_approach_matches_numpy(case):
+    ref = resolution.nearest_approach(*case)
+    got = compiled.nearest_approach(*case)
+    dx, dy, need2 = case[2], case[3], case[6]
+    scale = (dx * dx + dy * dy + need2)[:, None]                 # d2 comes out of sums of that size
+    for g, r, what in zip(got, ref, ("best d2", "entry", "end d2")):
+        assert_close(g, r, scale if what != "entry" else 1e-9, what)
+
+
+def test_nearest_approach_edge_cases():
+    R, K = 2, 3
+    env = RowEnvelope(speed_min=np.zeros(R), speed_max=np.full(R, 300.0), accel=np.full(R, np.inf),
+                      decel=np.full(R, np.inf), bank=np.full(R, np.nan), turn_cap=np.full(R, 0.03),
+                      forward_only=np.ones(R, bool), gravity=None, roll_time=4.0)
+    heading = np.zeros(R)
+    speed = np.array([150.0, 0.0])
+    own = resolution._own_path(heading, speed, env.turn_cap, np.zeros((R, K)), np.tile(speed[:, None], K), env,
+                               np.array([0.0, 120.0]), np.arange(R), np.zeros(R))
+    owner = np.array([0, 0, 1, 1])
+    dx = np.array([5000.0, 100.0, 5000.0, 0.0])
+    dy = np.zeros(4)
+    vjx = np.array([150.0, 150.0, 0.0, 0.0])                    # zero relative velocity
+    vjy = np.zeros(4)
+    need2 = np.full(4, 1000.0**2)
+    ref = resolution.nearest_approach(own, owner, dx, dy, vjx, vjy, need2)
+    got = compiled.nearest_approach(own, owner, dx, dy, vjx, vjy, need2)
+    for g, r in zip(got, ref):
+        assert np.array_equal(g, r)
+    assert np.all(got[1][[0, 2]] == np.inf) and np.all(got[1][[1, 3]] == 0.0)
+    empty = np.zeros(0)
+    out = compiled.nearest_approach(own, np.zeros(0, dtype=np.int64), empty, empty, empty, empty, empty)
+    assert all(a.shape == (0, K) for a in out)
