@@ -22,6 +22,8 @@ COPY server/ server/
 COPY web/ web/
 COPY scenarios/ scenarios/
 RUN pip install -e .
+# compile the numba kernels once at build time (nav_core/__pycache__), so a container starts warm
+RUN python -c "from nav_core import compiled; compiled.warm_up()"
 
 EXPOSE 8000 8080
 VOLUME ["/data"]

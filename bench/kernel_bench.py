@@ -6,10 +6,15 @@ Kernels:
   field        field_kernel_xy: Phi_i, grad_i (and per pair the weight of dPhi_i/dq_j)
   field+rate   field_kernel_xy + other_rate + field_rate, as the paper's law uses them per step
   filter       resolution.nearest_approach (the safety filter's geometry), K candidates per pair
+  violations   resolution.reduce_violations (the full search's scoring: geometry + per-row reduction),
+               numpy against the fused compiled.reduce_violations; the note gives the present path
+               with NFATC_KERNEL=numba before the fused kernel (compiled geometry, numpy reduction)
 
 at 1e3, 1e4, 1e5 and 1e6 pairs (about 8 pairs per owner row; the filter has 4 pairs per row and
-K = 16 candidates, 1e6 pairs at K = 2, the first pass's shape).  Then the first-call compile time
-(a fresh numba cache directory) and the load time from that cache, each in a fresh subprocess.
+K = 16 candidates, 1e6 pairs at K = 2, the first pass's shape; violations 4 pairs per row, every row
+with one at least, K = 36 candidates, the full search's shape, up to 1e5 pairs).  Then the first-call
+compile time (a fresh numba cache directory) and the load time from that cache, each in a fresh
+subprocess.
 Every loop is bounded (at most REPEATS calls or TARGET_TIME s per case); the whole run takes about a
 minute on one core.
 """
@@ -38,6 +43,8 @@ TARGET_TIME = 1.0     # s per case and kernel at most (after the first call)
 PAIRS_PER_ROW = 8
 FILTER_PAIRS_PER_ROW = 4
 CANDIDATES = 16
+SEARCH_CANDIDATES = 36   # the full search: 32 headings + 4 fine offsets
+VIOLATION_SIZES = (1_000, 10_000, 100_000)
 
 
 def timed(call, repeats: int = REPEATS, budget: float = TARGET_TIME) -> float:
@@ -130,6 +137,60 @@ def filter_calls(P: int, K: int):
     return (lambda: resolution.nearest_approach(*case)), (lambda: compiled.nearest_approach(*case))
 
 
+def violations_case(P: int, K: int, seed: int = 2) -> tuple:
+    """reduce_violations' arguments: rows of >= 1 owner-sorted pairs (4 on average), candidate headings
+    all round, threats straight and turning, half the pairs reciprocal, a third firm."""
+    rng = np.random.default_rng(seed)
+    R = max(1, P // FILTER_PAIRS_PER_ROW)
+    counts = 1 + rng.multinomial(P - R, np.full(R, 1.0 / R))
+    heading = rng.uniform(-np.pi, np.pi, R)
+    speed = rng.uniform(120, 250, R)
+    env = RowEnvelope(speed_min=np.full(R, 100.0), speed_max=np.full(R, 280.0), accel=np.full(R, 1.0),
+                      decel=np.full(R, 1.5), bank=np.full(R, np.nan), turn_cap=np.full(R, 0.05),
+                      forward_only=np.ones(R, bool), gravity=None, roll_time=4.0)
+    horizon = rng.uniform(60, 240, R)
+    cand_heading = heading[:, None] + np.linspace(-np.pi, np.pi, K, endpoint=False)[None, :]
+    cand_speed = np.full((R, K), 200.0)
+    own = resolution._own_path(heading, speed, env.turn_cap, cand_heading, cand_speed, env, horizon, np.arange(R),
+                               rng.normal(0, 0.01, R))
+    owner = np.repeat(np.arange(R), counts).astype(np.int64)
+    starts = (np.cumsum(counts) - counts).astype(np.int64)
+    dist = rng.uniform(2000, 40000, P)
+    theta = rng.uniform(-np.pi, np.pi, P)
+    vjx, vjy = rng.normal(0, 200, (2, P))
+    separation = np.full(P, 9260.0)
+    need = 1.1 * separation
+    firm = rng.random(P) < 0.3
+    reciprocal = rng.random(P) < 0.5
+    velocity = (speed * np.cos(heading), speed * np.sin(heading))
+    turn = np.where(rng.random(P) < 0.3, rng.normal(0, 0.03, P), 0.0)
+    threat_turn = (rng.uniform(-np.pi, np.pi, P), rng.uniform(120, 250, P), turn)
+    return (own, owner, starts, dist * np.cos(theta), dist * np.sin(theta), vjx, vjy, need, separation,
+            horizon[owner], firm, reciprocal, velocity, threat_turn)
+
+
+def on_kernel(kernel: str, call):
+    """call() with NFATC_KERNEL=kernel (resolution.reduce_violations picks its geometry by it)."""
+    def run():
+        saved = os.environ.get(compiled.KERNEL_ENV)
+        os.environ[compiled.KERNEL_ENV] = kernel
+        try:
+            return call()
+        finally:
+            if saved is None:
+                os.environ.pop(compiled.KERNEL_ENV, None)
+            else:
+                os.environ[compiled.KERNEL_ENV] = saved
+    return run
+
+
+def violations_calls(P: int, K: int):
+    case = violations_case(P, K)
+    return (on_kernel("numpy", lambda: resolution.reduce_violations(*case)),
+            on_kernel("numba", lambda: resolution.reduce_violations(*case)),
+            lambda: compiled.reduce_violations(*case))
+
+
 def row(kernel: str, P: int, t_np: float, t_nb: float, note: str = "") -> str:
     return (f"{kernel:<12} {P:>9,d} {t_np * 1e3:>11.3f} {t_nb * 1e3:>11.3f} {t_np / P * 1e9:>10.1f} "
             f"{t_nb / P * 1e9:>10.1f} {t_np / t_nb:>7.1f}x  {note}")
@@ -154,6 +215,8 @@ own = (np.ones((2, 1)), np.ones((2, 1)), np.ones((2, 1)), (np.ones((2, 1)), np.o
        (np.ones((2, 1)), np.ones((2, 1))), np.ones((2, 1)), np.ones((2, 1)))
 compiled.nearest_approach(own, o, x, x, x, x, x, o > 0, (x, x), (x, x, x))
 compiled.nearest_approach(own, o, x, x, x, x, x)
+starts = np.array([0, 1])
+compiled.reduce_violations(own, o, starts, x, x, x, x, x + 1, x + 1, x + 1, o > 0, o > 0, (x, x), (x, x, x))
 t4 = time.perf_counter()
 print(t1 - t0, t2 - t1, t3 - t2, t4 - t3)
 """
@@ -193,11 +256,19 @@ def main() -> None:
         np_filter, nb_filter = filter_calls(P, K)
         t_np, t_nb = timed(np_filter, repeats=REPEATS if P * K < 2e6 else 3), timed(nb_filter)
         print(row("filter", P, t_np, t_nb, f"K={K} ({P * K:,d} pair-candidates)"))
+        if P in VIOLATION_SIZES:
+            K = SEARCH_CANDIDATES
+            np_viol, mixed_viol, nb_viol = violations_calls(P, K)
+            small = P * K < 2e6
+            t_np, t_mixed = timed(np_viol, repeats=REPEATS if small else 3), timed(mixed_viol, repeats=REPEATS if small else 3)
+            t_nb = timed(nb_viol)
+            print(row("violations", P, t_np, t_nb, f"K={K}; compiled geometry + numpy reduction {t_mixed * 1e3:.3f} ms "
+                                                   f"({t_mixed / t_nb:.1f}x the fused)"))
         sys.stdout.flush()
     if not args.no_compile_time:
         for label, (imp, numba_t, field_t, filter_t) in zip(("empty cache (compile)", "cached (load)"),
                                                              compile_times()):
-            print(f"first call, {label:<21}: field+rate {field_t:6.2f} s, filter {filter_t:6.2f} s, "
+            print(f"first call, {label:<21}: field+rate {field_t:6.2f} s, filter + violations {filter_t:6.2f} s, "
                   f"total {field_t + filter_t:6.2f} s  (fresh process; import nav_core {imp:.2f} s, "
                   f"import numba {numba_t:.2f} s)")
 

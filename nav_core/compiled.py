@@ -8,7 +8,12 @@ Owns:
     derivative of grad_i, forward mode) and :func:`other_rate` (sum_j dPhi_i/dq_j . v_j);
   * the filter geometry (the compiled side of ``nav_core.resolution``): :func:`nearest_approach`, the
     same signature and return value as ``resolution.nearest_approach`` (with ``breach_time`` and
-    ``_threat_displacement`` fused in).
+    ``_threat_displacement`` fused in), and :func:`reduce_violations`, the same as
+    ``resolution.reduce_violations`` fused: per row and candidate, each pair's nearest approach in
+    registers reduced straight into the (rows, K) Violations, with no (P, K) arrays.  Its sum of
+    penalties is np.add.reduceat's, which is not a running sum: numpy 2 adds the run's first term to
+    the pairwise sum of the rest (8 interleaved accumulators, split beyond 128 terms); ``_reduceat_sum``
+    does the same, so the reduction agrees bit for bit.
 
 The numpy code stays the reference: every formula here is the numpy one, written per element in
 the same order of operations (fastmath off, no reassociation, sums in pair order), so the two agree
@@ -454,6 +459,103 @@ def _threat_at(t, h, v, w, radius, cos_h, sin_h, cos_m, sin_m):
     return radius * (sin_f - sin_h) + straight * cos_f, radius * (cos_h - cos_f) + straight * sin_f
 
 
+def _threat_setup(p, has_turn, psi_j, speed_j, w_j):
+    """Per pair, what the threat's predicted displacement needs once (resolution._threat_displacement):
+    turning, h, v, w, the turn radius v / w, cos/sin of the heading now and once the turn ends."""
+    turning = False
+    h = 0.0
+    v = 0.0
+    w = 0.0
+    cos_h = 0.0
+    sin_h = 0.0
+    cos_m = 0.0
+    sin_m = 0.0
+    radius = 0.0
+    if has_turn:
+        h = psi_j[p]
+        v = speed_j[p]
+        w = w_j[p]
+        cos_h = math.cos(h)
+        sin_h = math.sin(h)
+        turning = abs(w) > TURNING_RATE
+        if turning:
+            radius = v / w
+            final = h + w * THREAT_TURN_MEMORY
+            cos_m = math.cos(final)
+            sin_m = math.sin(final)
+    return turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m
+
+
+def _pair_path(r0x, r0y, n2, tm, te, TT, mx, my, ex, ey, v3x_own, v3y_own, recip, vx0, vy0, ux, uy, has_turn,
+               turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m):
+    """One pair under one candidate (resolution.nearest_approach, per element, in registers): best d2,
+    entry time, end d2.  Own: the phase end times, the displacements at t_mid and t_end and the velocity
+    on the new heading; threat: its sensed velocity (ux, uy) or its turn (_threat_setup)."""
+    if recip:
+        # each of an equal-class pair takes half: own change of path counts twice
+        mx = 2.0 * mx - vx0 * tm
+        my = 2.0 * my - vy0 * tm
+        ex = 2.0 * ex - vx0 * te
+        ey = 2.0 * ey - vy0 * te
+        v3x_own = 2.0 * v3x_own - vx0
+        v3y_own = 2.0 * v3y_own - vy0
+    # the threat's displacement at the phase ends
+    if not has_turn:
+        j1x = ux * tm
+        j1y = uy * tm
+        j2x = ux * te
+        j2y = uy * te
+        j3x = ux * TT
+        j3y = uy * TT
+    elif not turning:
+        j1x = (v * tm) * cos_h
+        j1y = (v * tm) * sin_h
+        j2x = (v * te) * cos_h
+        j2y = (v * te) * sin_h
+        j3x = (v * TT) * cos_h
+        j3y = (v * TT) * sin_h
+    else:
+        j1x, j1y = _threat_at(tm, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
+        j2x, j2y = _threat_at(te, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
+        j3x, j3y = _threat_at(TT, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
+    inv1 = 1.0 / tm if tm > 0 else 0.0
+    inv2 = 1.0 / (te - tm) if te > tm else 0.0
+    inv3 = 1.0 / (TT - te) if TT > te else 0.0
+    # phase 1: chord 0 -> t_mid
+    b, e = _breach(r0x, r0y, (mx - j1x) * inv1, (my - j1y) * inv1, tm, n2)
+    # phase 2: chord t_mid -> t_end
+    r1x = r0x + mx - j1x
+    r1y = r0y + my - j1y
+    d2, e2 = _breach(r1x, r1y, ((ex - mx) - (j2x - j1x)) * inv2, ((ey - my) - (j2y - j1y)) * inv2,
+                     te - tm, n2)
+    b = _np_min(b, d2)
+    e = _np_min(e, tm + e2)
+    # phase 3: straight on the new heading t_end -> T
+    r2x = r0x + ex - j2x
+    r2y = r0y + ey - j2y
+    v3x = v3x_own - (j3x - j2x) * inv3
+    v3y = v3y_own - (j3y - j2y) * inv3
+    d2, e3 = _breach(r2x, r2y, v3x, v3y, TT - te, n2)
+    fx = r2x + v3x * (TT - te)
+    fy = r2y + v3y * (TT - te)
+    return _np_min(b, d2), _np_min(e, te + e3), fx * fx + fy * fy
+
+
+def _own_velocity(R, K, mean_speed, psi_end):
+    """Own velocity on the new heading, once per row and candidate: V cos(psi_end), V sin(psi_end)."""
+    v3x_row = np.empty((R, K))
+    v3y_row = np.empty((R, K))
+    cs = mean_speed.shape[1] > 1
+    cpsi = psi_end.shape[1] > 1
+    for o in range(R):
+        for k in range(K):
+            speed = mean_speed[o, k if cs else 0]
+            heading = psi_end[o, k if cpsi else 0]
+            v3x_row[o, k] = speed * math.cos(heading)
+            v3y_row[o, k] = speed * math.sin(heading)
+    return v3x_row, v3y_row
+
+
 def _nearest_approach(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, dx, dy,
                       vjx, vjy, need2, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn):
     """(P, K) best d2, entry time, end d2 (resolution.nearest_approach, per element).  Own arrays are
@@ -470,117 +572,196 @@ def _nearest_approach(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, p
     cmy = mid_y.shape[1] > 1
     cex = end_x.shape[1] > 1
     cey = end_y.shape[1] > 1
-    # own velocity on the new heading, once per row and candidate: V cos(psi_end), V sin(psi_end)
-    v3x_row = np.empty((R, K))
-    v3y_row = np.empty((R, K))
-    cs = mean_speed.shape[1] > 1
-    cpsi = psi_end.shape[1] > 1
-    for o in range(R):
-        for k in range(K):
-            speed = mean_speed[o, k if cs else 0]
-            heading = psi_end[o, k if cpsi else 0]
-            v3x_row[o, k] = speed * math.cos(heading)
-            v3y_row[o, k] = speed * math.sin(heading)
+    v3x_row, v3y_row = _own_velocity(R, K, mean_speed, psi_end)
     for p in range(P):
         o = owner_row[p]
-        r0x = dx[p]
-        r0y = dy[p]
-        n2 = need2[p]
         recip = has_twice and twice[p]
-        if recip:
-            vx0 = vel_x[o]
-            vy0 = vel_y[o]
-        else:
-            vx0 = 0.0
-            vy0 = 0.0
-        turning = False
-        h = 0.0
-        v = 0.0
-        w = 0.0
-        cos_h = 0.0
-        sin_h = 0.0
-        cos_m = 0.0
-        sin_m = 0.0
-        radius = 0.0
-        if has_turn:
-            h = psi_j[p]
-            v = speed_j[p]
-            w = w_j[p]
-            cos_h = math.cos(h)
-            sin_h = math.sin(h)
-            turning = abs(w) > TURNING_RATE
-            if turning:
-                radius = v / w
-                final = h + w * THREAT_TURN_MEMORY
-                cos_m = math.cos(final)
-                sin_m = math.sin(final)
-        ux = vjx[p]
-        uy = vjy[p]
+        vx0 = vel_x[o] if recip else 0.0
+        vy0 = vel_y[o] if recip else 0.0
+        turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m = _threat_setup(p, has_turn, psi_j, speed_j, w_j)
         for k in range(K):
-            tm = t_mid[o, k if cm else 0]
-            te = t_end[o, k if ce else 0]
-            TT = T[o, k if cT else 0]
-            mx = mid_x[o, k if cmx else 0]
-            my = mid_y[o, k if cmy else 0]
-            ex = end_x[o, k if cex else 0]
-            ey = end_y[o, k if cey else 0]
-            v3x_own = v3x_row[o, k]
-            v3y_own = v3y_row[o, k]
-            if recip:
-                # each of an equal-class pair takes half: own change of path counts twice
-                mx = 2.0 * mx - vx0 * tm
-                my = 2.0 * my - vy0 * tm
-                ex = 2.0 * ex - vx0 * te
-                ey = 2.0 * ey - vy0 * te
-                v3x_own = 2.0 * v3x_own - vx0
-                v3y_own = 2.0 * v3y_own - vy0
-            # the threat's displacement at the phase ends
-            if not has_turn:
-                j1x = ux * tm
-                j1y = uy * tm
-                j2x = ux * te
-                j2y = uy * te
-                j3x = ux * TT
-                j3y = uy * TT
-            elif not turning:
-                j1x = (v * tm) * cos_h
-                j1y = (v * tm) * sin_h
-                j2x = (v * te) * cos_h
-                j2y = (v * te) * sin_h
-                j3x = (v * TT) * cos_h
-                j3y = (v * TT) * sin_h
-            else:
-                j1x, j1y = _threat_at(tm, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
-                j2x, j2y = _threat_at(te, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
-                j3x, j3y = _threat_at(TT, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
-            inv1 = 1.0 / tm if tm > 0 else 0.0
-            inv2 = 1.0 / (te - tm) if te > tm else 0.0
-            inv3 = 1.0 / (TT - te) if TT > te else 0.0
-            # phase 1: chord 0 -> t_mid
-            b, e = _breach(r0x, r0y, (mx - j1x) * inv1, (my - j1y) * inv1, tm, n2)
-            # phase 2: chord t_mid -> t_end
-            r1x = r0x + mx - j1x
-            r1y = r0y + my - j1y
-            d2, e2 = _breach(r1x, r1y, ((ex - mx) - (j2x - j1x)) * inv2, ((ey - my) - (j2y - j1y)) * inv2,
-                             te - tm, n2)
-            b = _np_min(b, d2)
-            e = _np_min(e, tm + e2)
-            # phase 3: straight on the new heading t_end -> T
-            r2x = r0x + ex - j2x
-            r2y = r0y + ey - j2y
-            v3x = v3x_own - (j3x - j2x) * inv3
-            v3y = v3y_own - (j3y - j2y) * inv3
-            d2, e3 = _breach(r2x, r2y, v3x, v3y, TT - te, n2)
-            best[p, k] = _np_min(b, d2)
-            entry[p, k] = _np_min(e, te + e3)
-            fx = r2x + v3x * (TT - te)
-            fy = r2y + v3y * (TT - te)
-            end[p, k] = fx * fx + fy * fy
+            best[p, k], entry[p, k], end[p, k] = _pair_path(
+                dx[p], dy[p], need2[p], t_mid[o, k if cm else 0], t_end[o, k if ce else 0], T[o, k if cT else 0],
+                mid_x[o, k if cmx else 0], mid_y[o, k if cmy else 0], end_x[o, k if cex else 0],
+                end_y[o, k if cey else 0], v3x_row[o, k], v3y_row[o, k], recip, vx0, vy0, vjx[p], vjy[p], has_turn,
+                turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
     return best, entry, end
 
 
+def _pairwise_sum(a, lo, hi):
+    """sum a[lo:hi] in numpy's order (DOUBLE_pairwise_sum, numpy/_core/src/umath/loops_utils.h.src):
+    below 8 terms one by one from -0.0; up to 128 eight interleaved accumulators combined as
+    ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7)), then the rest one by one; beyond, the two halves
+    (the first a multiple of 8 long) summed so and added."""
+    n = hi - lo
+    if n < 8:
+        res = -0.0
+        for i in range(lo, hi):
+            res += a[i]
+        return res
+    if n <= 128:
+        r0 = a[lo]
+        r1 = a[lo + 1]
+        r2 = a[lo + 2]
+        r3 = a[lo + 3]
+        r4 = a[lo + 4]
+        r5 = a[lo + 5]
+        r6 = a[lo + 6]
+        r7 = a[lo + 7]
+        i = 8
+        while i < n - (n % 8):
+            r0 += a[lo + i]
+            r1 += a[lo + i + 1]
+            r2 += a[lo + i + 2]
+            r3 += a[lo + i + 3]
+            r4 += a[lo + i + 4]
+            r5 += a[lo + i + 5]
+            r6 += a[lo + i + 6]
+            r7 += a[lo + i + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            res += a[lo + i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _pairwise_sum(a, lo, lo + n2) + _pairwise_sum(a, lo + n2, hi)
+
+
+def _reduceat_sum(a, start, stop):
+    """np.add.reduceat's value for the run a[start:stop] (stop > start): the first term plus the
+    numpy pairwise sum of the rest (numpy 2.x's binary-reduce loop; not a plain running sum)."""
+    return a[start] + _pairwise_sum(a, start + 1, stop)
+
+
+def _reduce_violations(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, starts,
+                       dx, dy, vjx, vjy, need, separation, horizon, firm, has_firm, twice, has_twice, vel_x, vel_y,
+                       psi_j, speed_j, w_j, has_turn, worst_weight, firm_weight, soon_offset, depth_offset,
+                       opening):
+    """resolution.reduce_violations fused: per row (its run starts[r]..starts[r+1], as reduceat takes
+    it) and candidate, every pair's nearest approach in registers, reduced on the fly into the (rows, K)
+    outputs (feasible, conflict_cost, firm_violated, end_ratio, clearance); penalties kept only for the
+    row's run (the sum in np.add.reduceat's order)."""
+    rows = starts.shape[0]
+    P = owner_row.shape[0]
+    R = t_mid.shape[0]
+    feasible = np.empty((rows, K), dtype=np.bool_)
+    conflict_cost = np.empty((rows, K))
+    firm_violated = np.zeros((rows, K), dtype=np.bool_)
+    end_ratio = np.empty((rows, K))
+    clearance = np.empty((rows, K))
+    cT = T.shape[1] > 1
+    cm = t_mid.shape[1] > 1
+    ce = t_end.shape[1] > 1
+    cmx = mid_x.shape[1] > 1
+    cmy = mid_y.shape[1] > 1
+    cex = end_x.shape[1] > 1
+    cey = end_y.shape[1] > 1
+    v3x_row, v3y_row = _own_velocity(R, K, mean_speed, psi_end)
+    width = 0
+    for r in range(rows):
+        stop = starts[r + 1] if r + 1 < rows else P
+        if stop <= starts[r]:                # reduceat: a run that does not advance is its first pair
+            stop = starts[r] + 1
+        width = max(width, stop - starts[r])
+    penalty = np.empty(width)
+    # per pair of the run, once: the threat's turn, the distance now, whether it is already inside
+    turning_run = np.empty(width, dtype=np.bool_)
+    h_run = np.empty(width)
+    v_run = np.empty(width)
+    w_run = np.empty(width)
+    radius_run = np.empty(width)
+    cos_h_run = np.empty(width)
+    sin_h_run = np.empty(width)
+    cos_m_run = np.empty(width)
+    sin_m_run = np.empty(width)
+    d0_run = np.empty(width)
+    inside_run = np.empty(width, dtype=np.bool_)
+    for r in range(rows):
+        s0 = starts[r]
+        stop = starts[r + 1] if r + 1 < rows else P
+        if stop <= s0:
+            stop = s0 + 1
+        n = stop - s0
+        for i in range(n):
+            p = s0 + i
+            (turning_run[i], h_run[i], v_run[i], w_run[i], radius_run[i], cos_h_run[i], sin_h_run[i],
+             cos_m_run[i], sin_m_run[i]) = _threat_setup(p, has_turn, psi_j, speed_j, w_j)
+            d0 = dx[p] * dx[p] + dy[p] * dy[p]                  # dx ** 2 + dy ** 2
+            d0_run[i] = d0
+            inside_run[i] = d0 < need[p] * need[p]
+        for k in range(K):
+            any_violated = False
+            any_firm = False
+            worst = 0.0
+            ratio_min = 0.0
+            clear_min = 0.0
+            for i in range(n):
+                p = s0 + i
+                o = owner_row[p]
+                recip = has_twice and twice[p]
+                n_p = need[p]
+                n2 = n_p * n_p
+                best, entry, end = _pair_path(
+                    dx[p], dy[p], n2, t_mid[o, k if cm else 0], t_end[o, k if ce else 0], T[o, k if cT else 0],
+                    mid_x[o, k if cmx else 0], mid_y[o, k if cmy else 0], end_x[o, k if cex else 0],
+                    end_y[o, k if cey else 0], v3x_row[o, k], v3y_row[o, k], recip,
+                    vel_x[o] if recip else 0.0, vel_y[o] if recip else 0.0, vjx[p], vjy[p], has_turn,
+                    turning_run[i], h_run[i], v_run[i], w_run[i], radius_run[i], cos_h_run[i], sin_h_run[i],
+                    cos_m_run[i], sin_m_run[i])
+                root_best = math.sqrt(best)
+                root_end = math.sqrt(end)
+                sep = separation[p]
+                clear = root_best - sep                              # predicted nearest approach - r_ij
+                ratio = root_end / sep                               # where the look-ahead leaves it
+                inside = inside_run[i]
+                d0 = d0_run[i]
+                if inside:
+                    violated = (end < n2) or (best < d0 * opening)
+                else:
+                    violated = math.isfinite(entry)
+                pen = 0.0
+                if violated:
+                    if inside:
+                        soon = 1.0
+                        depth = ((_np_max(n_p - root_end, 0.0) + math.sqrt(d0)) - root_best) / n_p
+                    else:
+                        Tp = horizon[p]
+                        soon = 1.0 - _np_min(entry, Tp) / Tp
+                        depth = _np_max(n_p - root_best, 0.0) / n_p
+                    pen = (soon_offset + soon) * (depth_offset + depth)
+                    any_violated = True
+                if has_firm:
+                    if firm[p]:
+                        pen = pen * firm_weight
+                        if violated:
+                            any_firm = True
+                    else:
+                        pen = pen * 1.0
+                penalty[i] = pen
+                if i == 0:
+                    worst = pen
+                    ratio_min = ratio
+                    clear_min = clear
+                else:
+                    worst = _np_max(worst, pen)
+                    ratio_min = _np_min(ratio_min, ratio)
+                    clear_min = _np_min(clear_min, clear)
+            feasible[r, k] = not any_violated
+            firm_violated[r, k] = any_firm
+            conflict_cost[r, k] = _reduceat_sum(penalty, 0, n) + worst_weight * worst
+            end_ratio[r, k] = ratio_min
+            clearance[r, k] = clear_min
+    return feasible, conflict_cost, firm_violated, end_ratio, clearance
+
+
 _KERNELS = ("_pow", "_np_min", "_np_max", "_row_runs", "_pair_terms", "_field_forward", "_field_rate",
-            "_other_rate", "_breach", "_threat_at", "_nearest_approach")
+            "_other_rate", "_breach", "_threat_at", "_threat_setup", "_pair_path", "_own_velocity",
+            "_nearest_approach", "_pairwise_sum", "_reduceat_sum", "_reduce_violations")
+# per-kernel njit options beyond the common ones: the fused reduction divides as numpy does (by a
+# horizon or separation of 0: inf / NaN, as in the reference, not ZeroDivisionError)
+_NJIT_OPTIONS = {"_reduce_violations": {"error_model": "numpy"}}
 _compiled = {"done": False}
 
 
@@ -595,7 +776,8 @@ def ensure_compiled() -> None:
         if not _compiled["done"]:
             scope = globals()
             for name in _KERNELS:
-                scope[name] = numba.njit(cache=True, fastmath=False, nogil=True)(scope[name])
+                options = dict(cache=True, fastmath=False, nogil=True, **_NJIT_OPTIONS.get(name, {}))
+                scope[name] = numba.njit(**options)(scope[name])
             _compiled["done"] = True
 
 
@@ -700,3 +882,87 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
     psi_j, speed_j, w_j = (_f64(a) for a in threat_turn) if has_turn else (_EMPTY, _EMPTY, _EMPTY)
     return _nearest_approach(*own2, int(shape[1]), _i64(owner_row), _f64(dx), _f64(dy), _f64(vjx), _f64(vjy),
                              _f64(need2), twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn)
+
+
+# resolution.reduce_violations' penalty constants that are literals there today: read from
+# nav_core.resolution under these names when it defines them (a change there is followed), else these
+PENALTY_CONSTANTS = {"PENALTY_OFFSET": 0.25,       # (0.25 + soon)(0.25 + depth)
+                     "OPENING_TOLERANCE": 1e-6}    # inside the margin: d2 < d0 (1 - 1e-6) is closing in
+
+
+def reduce_violations(own: tuple, owner_local: np.ndarray, starts: np.ndarray, dx: np.ndarray, dy: np.ndarray,
+                      vjx: np.ndarray, vjy: np.ndarray, need: np.ndarray, separation: np.ndarray,
+                      horizon: np.ndarray, firm: np.ndarray | None, reciprocal: np.ndarray | None,
+                      velocity: tuple[np.ndarray, np.ndarray] | None, threat_turn: tuple | None):
+    """resolution.reduce_violations, compiled and fused: the same arguments, the same Violations
+    ((rows, K) each; rows = len(starts), the runs as np.*.reduceat takes them), without the (P, K)
+    arrays of the numpy reference.  WORST_WEIGHT, FIRM_WEIGHT (and PENALTY_CONSTANTS, where
+    resolution defines them) are read from nav_core.resolution at every call."""
+    from . import resolution as res      # resolution imports this module: not at module level
+    ensure_compiled()
+    t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end = own
+    parts = (t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end)
+    shape = np.broadcast_shapes(*(np.shape(a) for a in parts))
+    if len(shape) != 2:
+        raise ValueError(f"own path arrays must broadcast to (rows, candidates), not {shape}")
+    own2 = [_own_2d(a, shape) for a in parts]
+    R, K = int(shape[0]), int(shape[1])
+    owner = _i64(owner_local)
+    runs = _i64(starts)
+    P = owner.shape[0]
+    if runs.ndim != 1 or owner.ndim != 1:
+        raise ValueError("owner_local and starts must be 1-d")
+    if runs.size and (runs.min() < 0 or runs.max() >= P):
+        raise IndexError(f"starts must lie in [0, {P}) (as np.add.reduceat needs)")
+    if P and (owner.min() < -R or owner.max() >= R):
+        raise IndexError(f"owner_local must index the {R} rows of own")
+    if P and owner.min() < 0:                 # numpy's negative indices
+        owner = np.where(owner < 0, owner + R, owner)
+    has_twice = reciprocal is not None and bool(np.any(reciprocal))
+    if has_twice:
+        if velocity is None:
+            raise ValueError("reciprocal pairs need the rows' present velocity")
+        twice = np.ascontiguousarray(reciprocal, dtype=np.bool_)
+        vel_x, vel_y = _f64(velocity[0]), _f64(velocity[1])
+    else:
+        twice, vel_x, vel_y = np.zeros(0, dtype=np.bool_), _EMPTY, _EMPTY
+    has_firm = firm is not None
+    firm_ = np.ascontiguousarray(firm, dtype=np.bool_) if has_firm else np.zeros(0, dtype=np.bool_)
+    has_turn = threat_turn is not None
+    psi_j, speed_j, w_j = (_f64(a) for a in threat_turn) if has_turn else (_EMPTY, _EMPTY, _EMPTY)
+    offset = float(getattr(res, "PENALTY_OFFSET", PENALTY_CONSTANTS["PENALTY_OFFSET"]))
+    opening = 1.0 - float(getattr(res, "OPENING_TOLERANCE", PENALTY_CONSTANTS["OPENING_TOLERANCE"]))
+    feasible, conflict_cost, firm_violated, end_ratio, clearance = _reduce_violations(
+        *own2, K, owner, runs, _f64(dx), _f64(dy), _f64(vjx), _f64(vjy), _f64(need), _f64(separation),
+        _f64(horizon), firm_, has_firm, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn,
+        float(res.WORST_WEIGHT), float(res.FIRM_WEIGHT), offset, offset, opening)
+    return res.Violations(feasible=feasible, conflict_cost=conflict_cost, firm_violated=firm_violated,
+                          end_ratio=end_ratio, clearance=clearance)
+
+
+def warm_up() -> float:
+    """Call every compiled kernel once on a tiny input (each type specialisation the engine uses),
+    so that the compile, or the load from numba's on-disk cache, happens now and not inside the
+    first step that needs the kernel.  Seconds it took; 0 when the numpy kernels are selected."""
+    if not use_compiled():
+        return 0.0
+    import time
+
+    from .params import NFParams
+
+    began = time.perf_counter()
+    params = NFParams(workspace_radius=20.0, sensing_radius=3.0)
+    x = np.array([0.0, 1.0])
+    owner = np.array([0, 1])
+    forward = field_forward(x, x, x, x, np.full(2, 0.3), owner, np.zeros(2, dtype=np.int64), x - 0.5, x + 0.5,
+                            np.full(2, 0.6), params)
+    other_rate(forward, x, x)
+    field_rate(forward, params, x, x, x, x)
+    ones = np.ones((2, 1))
+    own = (ones, ones, ones, (ones, ones), (ones, ones), ones, ones)
+    nearest_approach(own, owner, x, x, x, x, x, owner > 0, (x, x), (x, x, x))
+    nearest_approach(own, owner, x, x, x, x, x)
+    reduce_violations(own, owner, np.array([0, 1]), x, x, x, x, x + 1, x + 1, x + 1, owner > 0, owner > 0, (x, x),
+                      (x, x, x))
+    reduce_violations(own, owner, np.array([0, 1]), x, x, x, x, x + 1, x + 1, x + 1, None, None, (x, x), None)
+    return time.perf_counter() - began

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import compiled
 from .control import wrap_angle
 from .envelope import RowEnvelope
 
@@ -65,6 +66,8 @@ RETURN_MARGIN = 0.1              # extra margin (fraction of r_i + r_j) the nomi
 FIRM_WEIGHT = 3.0                # a violation against a threat that will not yield (higher class, class 0) weighs this much more
 FIRM_VIOLATION_COST = 10.0       # any predicted violation against such a threat
 BOUNDARY_COST = 2.0              # cost of a candidate whose predicted position leaves the sector
+PENALTY_OFFSET = 0.25            # a violation's penalty is (PENALTY_OFFSET + soon)(PENALTY_OFFSET + depth)
+OPENING_TOLERANCE = 1e-6         # inside the margin, a candidate must not close by more than this fraction of d^2
 
 
 def predicted_offsets(dx: np.ndarray, dy: np.ndarray, rvx: np.ndarray, rvy: np.ndarray,
@@ -79,12 +82,23 @@ def predicted_offsets(dx: np.ndarray, dy: np.ndarray, rvx: np.ndarray, rvy: np.n
     right, the same way on both sides of a symmetric encounter (rules of the air)."""
     speed2 = rvx * rvx + rvy * rvy
     closing = -(dx * rvx + dy * rvy)
-    t_star = np.clip(np.divide(closing, speed2, out=np.zeros_like(speed2), where=speed2 > 0.0), 0.0, horizon)
+    t_cpa = np.maximum(np.divide(closing, speed2, out=np.zeros_like(speed2), where=speed2 > 0.0), 0.0)
+    t_star = np.minimum(t_cpa, horizon)
     px, py = dx + rvx * t_star, dy + rvy * t_star
+    bx = by = 0.0
     if np.any(right_bias):
         inv = np.divide(1.0, np.sqrt(speed2), out=np.zeros_like(speed2), where=speed2 > 0.0)
-        px += right_bias * rvy * inv                               # right of (a, b) is (b, -a)
-        py -= right_bias * rvx * inv
+        bx, by = right_bias * rvy * inv, -right_bias * rvx * inv    # right of (a, b) is (b, -a)
+        px, py = px + bx, py + by
+    # a closest approach beyond the look-ahead: as close as the look-ahead says, but in the direction
+    # of the eventual miss vector (widen the miss, as MVP does), not along the approach, which only
+    # delays the meeting and, mirrored on both sides, made two crossing aircraft fly side by side
+    # for minutes (crossing90: stretch 1.33 -> 1.02)
+    late = t_cpa > horizon
+    if np.any(late):
+        mx, my = dx + rvx * t_cpa + bx, dy + rvy * t_cpa + by
+        scale = np.divide(np.hypot(px, py), np.hypot(mx, my), out=np.ones_like(px), where=np.hypot(mx, my) > 0.0)
+        px, py = np.where(late, mx * scale, px), np.where(late, my * scale, py)
     dist2 = px * px + py * py
     edge2 = (sensing_radius * (1.0 - 1e-9)) ** 2
     far = dist2 > edge2
@@ -239,6 +253,56 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
     return best, entry, fx * fx + fy * fy
 
 
+@dataclass
+class Violations:
+    """Per (row, candidate) of a search, reduced over the row's pairs (each (rows, K))."""
+
+    feasible: np.ndarray        # no pair predicted to breach (1 + margin)(r_i + r_j)
+    conflict_cost: np.ndarray   # sum of the pair penalties + WORST_WEIGHT x the largest
+    firm_violated: np.ndarray   # a breach against a threat that will not yield
+    end_ratio: np.ndarray       # min over pairs of distance at the end of the look-ahead / (r_i + r_j)
+    clearance: np.ndarray       # min over pairs of predicted nearest approach - (r_i + r_j)
+
+
+def reduce_violations(own: tuple, owner_local: np.ndarray, starts: np.ndarray, dx: np.ndarray, dy: np.ndarray,
+                      vjx: np.ndarray, vjy: np.ndarray, need: np.ndarray, separation: np.ndarray,
+                      horizon: np.ndarray, firm: np.ndarray | None, reciprocal: np.ndarray | None,
+                      velocity: tuple[np.ndarray, np.ndarray], threat_turn: tuple | None) -> Violations:
+    """The predicted violations of every candidate (the numpy reference).  Pairs (P,) sorted by
+    owner_local (rows of ``own``), ``starts`` the first pair of each row (every row has one);
+    need = (1 + margin)(r_i + r_j), separation = r_i + r_j, horizon = the owner's look-ahead T.
+
+    A pair breaches when its predicted distance drops below the margin within T; a pair already
+    inside the margin cannot be kept out of it, so there a candidate must open the distance (no
+    closer than now, outside the margin by the end of the look-ahead).  Its penalty grows with how
+    soon and how deep: (PENALTY_OFFSET + soon)(PENALTY_OFFSET + depth), x FIRM_WEIGHT against a firm threat."""
+    need2 = need * need
+    approach = compiled.nearest_approach if compiled.use_compiled() else nearest_approach   # NFATC_KERNEL
+    d2, entry, d2_end = approach(own, owner_local, dx, dy, vjx, vjy, need2, reciprocal, velocity, threat_turn)
+    sep = separation[:, None]
+    clearance = np.sqrt(d2) - sep                                      # predicted nearest approach - r_ij
+    end_ratio = np.minimum.reduceat(np.sqrt(d2_end) / sep, starts, axis=0)   # where the look-ahead leaves it
+    d0 = dx ** 2 + dy ** 2
+    need_pairs = need[:, None]
+    inside = (d0 < need2)[:, None]
+    violated = np.where(inside, (d2_end < need2[:, None]) | (d2 < d0[:, None] * (1.0 - OPENING_TOLERANCE)), np.isfinite(entry))
+    feasible = ~np.logical_or.reduceat(violated, starts, axis=0)
+    T_pairs = horizon[:, None]
+    soon = np.where(inside, 1.0, 1.0 - np.minimum(entry, T_pairs) / T_pairs)
+    depth = np.where(inside, np.maximum(need_pairs - np.sqrt(d2_end), 0.0) + np.sqrt(d0)[:, None] - np.sqrt(d2),
+                     np.maximum(need_pairs - np.sqrt(d2), 0.0)) / need_pairs
+    penalty = np.where(violated, (PENALTY_OFFSET + soon) * (PENALTY_OFFSET + depth), 0.0)
+    if firm is not None:
+        firm_pairs = firm[:, None]
+        penalty = penalty * np.where(firm_pairs, FIRM_WEIGHT, 1.0)
+        firm_violated = np.logical_or.reduceat(violated & firm_pairs, starts, axis=0)
+    else:
+        firm_violated = np.zeros_like(feasible)
+    conflict_cost = np.add.reduceat(penalty, starts, axis=0) + WORST_WEIGHT * np.maximum.reduceat(penalty, starts, axis=0)
+    return Violations(feasible=feasible, conflict_cost=conflict_cost, firm_violated=firm_violated,
+                      end_ratio=end_ratio, clearance=np.minimum.reduceat(clearance, starts, axis=0))
+
+
 def _threat_displacement(heading: np.ndarray, speed: np.ndarray, turn_rate: np.ndarray,
                          t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Where a threat is after t s if it keeps its present turn for THREAT_TURN_MEMORY s at most,
@@ -298,7 +362,8 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     first_speed = np.column_stack([nominal_speed[rows], np.abs(speed[rows])])
     own = _own_path(heading, speed, turn_rate_max, first_heading, first_speed, envelope, horizon, rows, turn_rate_now)
     velocity = (np.abs(speed) * np.cos(heading), np.abs(speed) * np.sin(heading))
-    d2, _, _ = nearest_approach(own, pair_local, dx, dy, vjx, vjy, back2, reciprocal,
+    approach = compiled.nearest_approach if compiled.use_compiled() else nearest_approach   # NFATC_KERNEL
+    d2, _, _ = approach(own, pair_local, dx, dy, vjx, vjy, back2, reciprocal,
                                 (velocity[0][rows], velocity[1][rows]), threat_turn)
     nominal_ok = np.minimum.reduceat(d2[:, 0] - back2, starts) >= 0.0
     previous_ok = np.minimum.reduceat(d2[:, 1] - need2, starts) >= 0.0
@@ -332,7 +397,7 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
 
     def score(sel: np.ndarray, cand_heading: np.ndarray, cand_speed: np.ndarray):
         """Score the candidates (len(sel) x K) of the search rows ``sel`` (indices into conflicted):
-        (score, feasible, per-pair clearance, pair order) for each candidate."""
+        (score, feasible, predicted clearance) for each candidate."""
         rows_sel = conflicted[sel]
         if sel.size == conflicted.size:
             pairs_sel, local_sel, starts_sel = sub_pairs, pair_sub, sub_starts
@@ -348,20 +413,15 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
         nom = nom_all[rows_sel]
         own = _own_path(heading, speed, turn_rate_max, cand_heading, cand_speed, envelope, horizon, rows_sel,
                         turn_rate_now)
-        d2, entry, d2_end = nearest_approach(
-            own, local_sel, dx[pairs_sel], dy[pairs_sel], vjx[pairs_sel], vjy[pairs_sel], need2[pairs_sel],
-            None if reciprocal is None else reciprocal[pairs_sel], (velocity[0][rows_sel], velocity[1][rows_sel]),
-            None if threat_turn is None else tuple(a[pairs_sel] for a in threat_turn))
-        sep = separation[pairs_sel][:, None]
-        clearance = np.sqrt(d2) - sep                                      # predicted nearest approach - r_ij
-        end_ratio = np.minimum.reduceat(np.sqrt(d2_end) / sep, starts_sel, axis=0)   # where the look-ahead leaves it
-        # a pair already inside the margin cannot be kept out of it: there the candidate must open the
-        # distance (no closer than now, and outside the margin by the end of the look-ahead)
-        d0 = dx[pairs_sel] ** 2 + dy[pairs_sel] ** 2
-        need_pairs = need[pairs_sel][:, None]
-        inside = (d0 < need2[pairs_sel])[:, None]
-        violated = np.where(inside, (d2_end < need_pairs ** 2) | (d2 < d0[:, None] * (1.0 - 1e-6)), np.isfinite(entry))
-        feasible = ~np.logical_or.reduceat(violated, starts_sel, axis=0)
+        pair_inputs = (dx[pairs_sel], dy[pairs_sel], vjx[pairs_sel], vjy[pairs_sel], need[pairs_sel],
+                       separation[pairs_sel], horizon[rows_sel][local_sel],
+                       None if firm is None else firm[pairs_sel],
+                       None if reciprocal is None else reciprocal[pairs_sel],
+                       (velocity[0][rows_sel], velocity[1][rows_sel]),
+                       None if threat_turn is None else tuple(a[pairs_sel] for a in threat_turn))
+        reduce = compiled.reduce_violations if compiled.use_compiled() else reduce_violations   # NFATC_KERNEL
+        found = reduce(own, local_sel, starts_sel, *pair_inputs)
+        feasible = found.feasible
 
         deviation = np.abs(wrap_angle(cand_heading - nom))
         if bearing_all is not None:   # anchored on the fix too: the field's nominal can swing from step to step
@@ -380,28 +440,18 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
         # every predicted violation costs, the more the sooner and the deeper it is (a conflict far in
         # the look-ahead may still be resolved later, or by the other aircraft); a conflict-free
         # candidate always beats one with a violation
-        T_pairs = horizon[rows_sel][local_sel][:, None]
-        soon = np.where(inside, 1.0, 1.0 - np.minimum(entry, T_pairs) / T_pairs)
-        depth = np.where(inside, np.maximum(need_pairs - np.sqrt(d2_end), 0.0) + np.sqrt(d0)[:, None] - np.sqrt(d2),
-                         np.maximum(need_pairs - np.sqrt(d2), 0.0)) / need_pairs
-        penalty = np.where(violated, (0.25 + soon) * (0.25 + depth), 0.0)
         if firm is not None:
-            firm_pairs = firm[pairs_sel][:, None]
-            penalty = penalty * np.where(firm_pairs, FIRM_WEIGHT, 1.0)
-            firm_violated = np.logical_or.reduceat(violated & firm_pairs, starts_sel, axis=0)
-            cost = cost + FIRM_VIOLATION_COST * firm_violated
-        conflict_cost = np.add.reduceat(penalty, starts_sel, axis=0) \
-            + WORST_WEIGHT * np.maximum.reduceat(penalty, starts_sel, axis=0)
-        total = cost + CONFLICT_WEIGHT * conflict_cost + np.where(feasible, 0.0, VIOLATION_COST) \
-            - ESCAPE_WEIGHT * np.where(feasible, 0.0, np.minimum(end_ratio, 2.0))
-        return total, feasible, clearance, local_sel, starts_sel
+            cost = cost + FIRM_VIOLATION_COST * found.firm_violated
+        total = cost + CONFLICT_WEIGHT * found.conflict_cost + np.where(feasible, 0.0, VIOLATION_COST) \
+            - ESCAPE_WEIGHT * np.where(feasible, 0.0, np.minimum(found.end_ratio, 2.0))
+        return total, feasible, found.clearance
 
     best_score = np.full(conflicted.size, np.inf)
 
     def choose(sel: np.ndarray, cand_heading: np.ndarray, cand_speed: np.ndarray) -> np.ndarray:
         """Fly the best candidate of each row of ``sel`` where it beats what that row already has
         (strictly: an earlier stage wins ties); returns which rows now fly a conflict-free one."""
-        total, feasible, clearance, local_sel, starts_sel = score(sel, cand_heading, cand_speed)
+        total, feasible, clearance = score(sel, cand_heading, cand_speed)
         best = np.argmin(total, axis=1)
         pick = np.arange(sel.size)
         better = total[pick, best] < best_score[sel]
@@ -411,8 +461,7 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
         out.heading[take] = wrap_angle(cand_heading[pick, best][better])
         out.speed[take] = cand_speed[pick, best][better]
         out.feasible[take] = feasible[pick, best][better]
-        flown = clearance[np.arange(local_sel.size), best[local_sel]]     # per pair, under the chosen command
-        out.predicted_clearance[take] = np.minimum.reduceat(flown, starts_sel)[better]
+        out.predicted_clearance[take] = clearance[pick, best][better]     # under the chosen command
         return out.feasible[rows_sel]
 
     # stage 1: every heading at the nominal speed, and the present / previous / nominal headings

@@ -117,6 +117,19 @@ def open_store(args: argparse.Namespace) -> RunStore | None:
     return RunStore(store_path(data_dir))
 
 
+def _warm_kernels() -> None:
+    """Compile (or load from numba's cache) the step kernels before serving, so the first step that
+    needs one does not stall the runner for seconds; a failure only leaves the numpy kernels."""
+    from nav_core import compiled
+    try:
+        seconds = compiled.warm_up()
+    except Exception as error:   # a numba that cannot compile here: run on numpy, and say so
+        os.environ[compiled.KERNEL_ENV] = "numpy"
+        logger.warning("compiled kernels unavailable (%s): running the numpy kernels", error)
+        return
+    logger.info("step kernels: %s%s", compiled.kernel_name(), f" (ready in {seconds:.1f} s)" if seconds else "")
+
+
 def serve_command(args: argparse.Namespace) -> int:
     """Run the service until Ctrl-C / SIGTERM; 0 on a clean stop, 2 on bad arguments, 1 if it cannot bind."""
     try:
@@ -156,6 +169,7 @@ def serve_command(args: argparse.Namespace) -> int:
         logger.info("recording run %d in %s", service.run_id, store.path)
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    _warm_kernels()
     import uvicorn
 
     stop_requested = False

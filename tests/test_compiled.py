@@ -10,6 +10,8 @@ ulp of its largest term.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -370,3 +372,271 @@ def test_nearest_approach_edge_cases():
     empty = np.zeros(0)
     out = compiled.nearest_approach(own, np.zeros(0, dtype=np.int64), empty, empty, empty, empty, empty)
     assert all(a.shape == (0, K) for a in out)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the filter's fused reduction: compiled.reduce_violations against resolution.reduce_violations
+# ---------------------------------------------------------------------------------------------------------
+
+VIOLATION_FIELDS = ("feasible", "conflict_cost", "firm_violated", "end_ratio", "clearance")
+
+
+class _kernel:
+    """NFATC_KERNEL set for a block (hypothesis tests cannot take the function-scoped monkeypatch)."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __enter__(self):
+        self.saved = os.environ.get(compiled.KERNEL_ENV)
+        os.environ[compiled.KERNEL_ENV] = self.name
+
+    def __exit__(self, *exc):
+        if self.saved is None:
+            os.environ.pop(compiled.KERNEL_ENV, None)
+        else:
+            os.environ[compiled.KERNEL_ENV] = self.saved
+
+
+def _reference(kernel: str, case: tuple):
+    """resolution.reduce_violations with its geometry (nearest_approach) on ``kernel``."""
+    with _kernel(kernel), np.errstate(invalid="ignore", divide="ignore"):   # horizon 0: the reference's 0/0
+        return resolution.reduce_violations(*case)
+
+
+@st.composite
+def violation_cases(draw):
+    """Rows of 1..8 owner-sorted pairs, K 1..40 candidates from resolution._own_path (horizon 0 for some
+    rows, roll-in delay or none, unlimited acceleration for some), pairs already inside the margin and
+    exactly on it, zero relative velocity, firm / reciprocal / threat_turn present or None, turning and
+    straight threats."""
+    seed = draw(st.integers(0, 2**32 - 1))
+    R = draw(st.integers(1, 10))
+    K = draw(st.integers(1, 40))
+    use_firm = draw(st.booleans())
+    use_recip = draw(st.booleans())
+    use_turn = draw(st.booleans())
+    rng = np.random.default_rng(seed)
+    counts = rng.integers(1, 9, R)
+    heading = rng.uniform(-np.pi, np.pi, R)
+    speed = rng.uniform(100, 250, R)
+    unlimited = rng.random(R) < 0.3
+    env = RowEnvelope(speed_min=np.full(R, 80.0), speed_max=np.full(R, 300.0),
+                      accel=np.where(unlimited, np.inf, rng.uniform(0.5, 2, R)),
+                      decel=np.where(unlimited, np.inf, rng.uniform(0.5, 2, R)),
+                      bank=np.full(R, np.nan), turn_cap=rng.uniform(0.01, 0.06, R), forward_only=np.ones(R, bool),
+                      gravity=None, roll_time=float(rng.choice([0.0, 4.0])))
+    horizon_rows = np.where(rng.random(R) < 0.15, 0.0, rng.uniform(20, 300, R))      # horizon 0: every phase empty
+    cand_heading = heading[:, None] + rng.uniform(-np.pi, np.pi, (R, K))
+    cand_heading[:, 0] = heading                                                    # keep the heading
+    cand_speed = np.where(rng.random((R, K)) < 0.3, speed[:, None], rng.uniform(80, 300, (R, K)))
+    turn_now = rng.normal(0, 0.01, R)
+    own = resolution._own_path(heading, speed, env.turn_cap, cand_heading, cand_speed, env, horizon_rows,
+                               np.arange(R), turn_now)
+    owner = np.repeat(np.arange(R), counts).astype(np.int64)
+    starts = (np.cumsum(counts) - counts).astype(np.int64)
+    P = owner.size
+    separation = rng.uniform(1500, 9000, P)
+    need = separation * (1.0 + rng.choice([0.0, 0.1, 0.5], P))
+    dist = np.where(rng.random(P) < 0.5, rng.uniform(0.9, 3.0, P) * need, rng.uniform(0, 40000, P))
+    theta = rng.uniform(-np.pi, np.pi, P)
+    dx, dy = dist * np.cos(theta), dist * np.sin(theta)
+    kind = rng.random(P)
+    dx = np.where(kind < 0.12, rng.uniform(0.05, 0.95, P) * need, dx)              # already inside the margin
+    dy = np.where(kind < 0.12, 0.0, dy)
+    dx, dy = np.where(kind > 0.95, need, dx), np.where(kind > 0.95, 0.0, dy)        # exactly on the margin
+    vel = (speed * np.cos(heading), speed * np.sin(heading))
+    vjx, vjy = rng.normal(0, 200, (2, P))
+    same = rng.random(P) < 0.2                                                      # zero relative velocity
+    vjx, vjy = np.where(same, vel[0][owner], vjx), np.where(same, vel[1][owner], vjy)
+    horizon = horizon_rows[owner]
+    firm = (rng.random(P) < 0.4) if use_firm else None
+    recip = (rng.random(P) < 0.5) if use_recip else None
+    threat_turn = None
+    if use_turn:
+        w = np.where(rng.random(P) < 0.5, 0.0, rng.normal(0, 0.03, P))
+        threat_turn = (rng.uniform(-np.pi, np.pi, P), rng.uniform(100, 250, P), w)
+    return (own, owner, starts, dx, dy, vjx, vjy, need, separation, horizon, firm, recip, vel if use_recip else None,
+            threat_turn)
+
+
+def assert_violations(got, ref, case, exact: bool) -> None:
+    """The flags exactly; the costs and minima to 1e-12 (exact: bit for bit, NaN where NaN)."""
+    assert type(got) is type(ref)
+    for name in VIOLATION_FIELDS:
+        g, r = getattr(got, name), getattr(ref, name)
+        assert g.shape == r.shape and g.dtype == r.dtype, (name, g.shape, r.shape, g.dtype, r.dtype)
+        if exact or r.dtype == np.bool_:
+            assert np.array_equal(g, r, equal_nan=True), (name, np.flatnonzero(~((g == r) | (np.isnan(g) & np.isnan(r)))
+                                                                           if r.dtype != np.bool_ else g != r))
+    if exact:
+        return
+    need, separation, starts = case[7], case[8], case[2]
+    row_sep = np.maximum.reduceat(separation, starts)[:, None]
+    assert_close(got.conflict_cost, ref.conflict_cost, 1e-16, "conflict_cost")
+    assert_close(got.end_ratio, ref.end_ratio, 1e-16, "end_ratio")
+    # nearest approach - r_ij cancels near contact: compared with the size of the distances
+    assert_close(got.clearance, ref.clearance, np.maximum.reduceat(need, starts)[:, None] + row_sep, "clearance")
+
+
+@SETTINGS
+@given(violation_cases())
+def test_reduce_violations_matches_numpy(case):
+    got = compiled.reduce_violations(*case)
+    # the reference all on numpy: to 1e-12 (numpy's SIMD sin/cos/pow may differ from libm by an ulp)
+    assert_violations(got, _reference("numpy", case), case, exact=False)
+    # the reference on the compiled geometry: only the reduction differs, and it is numpy's order
+    # (reduceat's first term + pairwise sum of the rest), so bit for bit
+    assert_violations(got, _reference("numba", case), case, exact=True)
+
+
+def test_reduceat_sum_is_numpy_order():
+    """np.add.reduceat over axis 0 is not a running sum (numpy 2: first term + the pairwise sum of
+    the rest); the kernel's _reduceat_sum reproduces it bit for bit on every run length."""
+    rng = np.random.default_rng(11)
+    a = rng.standard_normal(600) * 10.0 ** rng.uniform(-8, 8, 600)
+    a[::37] = 0.0
+    a[5] = -0.0
+    for n in range(1, a.size + 1):
+        assert compiled._reduceat_sum(a, 0, n) == np.add.reduceat(a[:n, None], [0], axis=0)[0, 0], n
+    # a running sum differs: the kernel must not be one
+    x = np.array([[1.0], [1e-16], [1e-16]])
+    assert np.add.reduceat(x, [0], axis=0)[0, 0] == 1.0 + (1e-16 + 1e-16) != (1.0 + 1e-16) + 1e-16
+    assert compiled._reduceat_sum(x[:, 0], 0, 3) == 1.0 + (1e-16 + 1e-16)
+
+
+def _long_rows_case(rng, counts, K, none_all: bool = False):
+    """Hand-built own paths (rows x K) and owner-sorted pairs for edge cases."""
+    R = counts.size
+    heading = np.zeros(R)
+    speed = np.full(R, 150.0)
+    env = RowEnvelope(speed_min=np.zeros(R), speed_max=np.full(R, 300.0), accel=np.full(R, 1.0),
+                      decel=np.full(R, 1.0), bank=np.full(R, np.nan), turn_cap=np.full(R, 0.03),
+                      forward_only=np.ones(R, bool), gravity=None, roll_time=4.0)
+    horizon_rows = np.linspace(0.0, 200.0, R)
+    own = resolution._own_path(heading, speed, env.turn_cap, rng.uniform(-np.pi, np.pi, (R, K)),
+                               np.full((R, K), 150.0), env, horizon_rows, np.arange(R), np.zeros(R))
+    owner = np.repeat(np.arange(R), counts).astype(np.int64)
+    starts = (np.cumsum(counts) - counts).astype(np.int64)
+    P = owner.size
+    separation = np.full(P, 5000.0)
+    need = separation * 1.1
+    dist = rng.uniform(0.3, 4.0, P) * need
+    theta = rng.uniform(-np.pi, np.pi, P)
+    vjx, vjy = rng.normal(0, 150, (2, P))
+    vel = (speed * np.cos(heading), speed * np.sin(heading))
+    if none_all:
+        return (own, owner, starts, dist * np.cos(theta), dist * np.sin(theta), vjx, vjy, need, separation,
+                horizon_rows[owner], None, None, None, None)
+    w = np.where(rng.random(P) < 0.5, 0.0, 0.02)
+    return (own, owner, starts, dist * np.cos(theta), dist * np.sin(theta), vjx, vjy, need, separation,
+            horizon_rows[owner], rng.random(P) < 0.5, rng.random(P) < 0.5, vel,
+            (rng.uniform(-np.pi, np.pi, P), np.full(P, 150.0), w))
+
+
+@pytest.mark.parametrize("none_all", [False, True])
+def test_reduce_violations_edge_cases(none_all):
+    rng = np.random.default_rng(5)
+    # long runs (the pairwise sum's 8-accumulator blocks and its split beyond 128 terms), single pairs
+    case = _long_rows_case(rng, np.array([1, 7, 8, 9, 17, 129, 300, 1]), 12, none_all)
+    got = compiled.reduce_violations(*case)
+    assert_violations(got, _reference("numba", case), case, exact=True)
+    assert_violations(got, _reference("numpy", case), case, exact=False)
+    assert not got.feasible.all() and got.feasible.any()
+    if none_all:
+        assert not got.firm_violated.any()
+    # own arrays broadcast along the candidates: mean speed (rows, 1) against the (rows, K) turn
+    own = list(case[0])
+    own[5] = own[5][:, :1].copy()
+    case_b = (tuple(own),) + case[1:]
+    assert_violations(compiled.reduce_violations(*case_b), _reference("numba", case_b), case_b, exact=True)
+
+
+def test_reduce_violations_horizon_zero_and_on_the_margin():
+    """Horizon 0 and a pair exactly on the margin: the reference's soon = 1 - min(entry, T)/T is 0/0
+    there (NaN cost); zero relative velocity; a pair deep inside that holds its distance."""
+    R, K = 2, 3
+    env = RowEnvelope(speed_min=np.zeros(R), speed_max=np.full(R, 300.0), accel=np.full(R, np.inf),
+                      decel=np.full(R, np.inf), bank=np.full(R, np.nan), turn_cap=np.full(R, 0.03),
+                      forward_only=np.ones(R, bool), gravity=None, roll_time=4.0)
+    heading, speed = np.zeros(R), np.array([150.0, 150.0])
+    own = resolution._own_path(heading, speed, env.turn_cap, np.array([[0.0, 1.0, -1.0]] * R),
+                               np.tile(speed[:, None], K), env, np.array([0.0, 120.0]), np.arange(R), np.zeros(R))
+    owner = np.array([0, 0, 1, 1, 1], dtype=np.int64)
+    starts = np.array([0, 2], dtype=np.int64)
+    need = np.full(5, 1100.0)
+    dx = np.array([1100.0, 5000.0, 1100.0, 300.0, 20000.0])     # on the margin, far; on it, inside, far
+    dy = np.zeros(5)
+    vjx, vjy = np.full(5, 150.0), np.zeros(5)                   # zero relative velocity (own holds 150 east)
+    horizon = np.array([0.0, 0.0, 120.0, 120.0, 120.0])
+    case = (own, owner, starts, dx, dy, vjx, vjy, need, need / 1.1, horizon, np.array([1, 0, 0, 1, 0], bool), None,
+            None, None)
+    got = compiled.reduce_violations(*case)
+    ref = _reference("numpy", case)
+    assert_violations(got, ref, case, exact=False)
+    assert_violations(got, _reference("numba", case), case, exact=True)
+    assert np.isnan(ref.conflict_cost[0]).all() and np.isnan(got.conflict_cost[0]).all()   # the reference's 0/0
+    assert not got.feasible.any()
+
+
+def test_reduce_violations_follows_resolution_constants(monkeypatch):
+    rng = np.random.default_rng(9)
+    case = _long_rows_case(rng, np.array([3, 5, 2]), 6)
+    monkeypatch.setattr(resolution, "WORST_WEIGHT", 7.5)
+    monkeypatch.setattr(resolution, "FIRM_WEIGHT", 1.25)
+    got = compiled.reduce_violations(*case)
+    assert_violations(got, _reference("numba", case), case, exact=True)
+    base = compiled.reduce_violations(*case)
+    monkeypatch.setattr(resolution, "PENALTY_OFFSET", 0.5, raising=False)       # used once resolution names it
+    assert not np.array_equal(compiled.reduce_violations(*case).conflict_cost, base.conflict_cost)
+
+
+def test_reduce_violations_bad_runs():
+    rng = np.random.default_rng(2)
+    case = list(_long_rows_case(rng, np.array([2, 3]), 4))
+    case[2] = np.array([0, 5], dtype=np.int64)                  # past the last pair
+    for f in (compiled.reduce_violations, resolution.reduce_violations):
+        with pytest.raises(IndexError), np.errstate(invalid="ignore", divide="ignore"):
+            f(*case)
+
+
+def _sector_run(monkeypatch, kernel: str, field_kernel: str | None = None, steps: int = 300):
+    """Positions after ``steps`` steps of a three-class sector (envelope law) with NFATC_KERNEL=kernel,
+    and how often resolution.resolve called the numpy and the compiled reduce_violations;
+    field_kernel="numpy" pins the field."""
+    from nav_core import generator
+    from nav_core.scenario import build_simulation
+
+    monkeypatch.setenv(compiled.KERNEL_ENV, kernel)
+    calls = {"compiled": 0, "numpy": 0}
+
+    def counted(name: str, function):
+        def wrapper(*args):
+            calls[name] += 1
+            return function(*args)
+        return wrapper
+
+    monkeypatch.setattr(resolution, "reduce_violations", counted("numpy", resolution.reduce_violations))
+    monkeypatch.setattr(compiled, "reduce_violations", counted("compiled", compiled.reduce_violations))
+    if field_kernel == "numpy":
+        monkeypatch.setattr(nf, "_compiled_selected", lambda *arrays: False)
+    sim = build_simulation(generator.random_sector(40, seed=1, priorities=(1, 2, 3)))
+    assert sim.config.guard.law == "envelope"
+    for _ in range(steps):
+        sim.step()
+    monkeypatch.undo()
+    return sim.world.position.copy(), calls
+
+
+def test_engine_filter_runs_alike_on_both_kernels(monkeypatch):
+    """300 steps of a three-class sector, envelope law: the filter on numba (nearest_approach and the
+    fused reduce_violations) flies exactly the numpy trajectories.  The field is held on numpy in both
+    runs: on AVX-512 machines numpy's SIMD pow differs from libm's by an ulp in ~5 % of values, and the
+    closed loop amplifies that ulp of grad Phi to 1e-9 within ~240 steps and 0.03 by step 300
+    (test_engine_runs_alike_on_both_kernels keeps to 40 steps of the paper law)."""
+    a, calls_a = _sector_run(monkeypatch, "numpy", field_kernel="numpy")
+    b, calls_b = _sector_run(monkeypatch, "numba", field_kernel="numpy")
+    assert calls_a["compiled"] == 0 and calls_a["numpy"] > 100          # the search ran, on numpy
+    assert calls_b["numpy"] == 0 and calls_b["compiled"] == calls_a["numpy"]
+    assert np.max(np.abs(a - b)) <= 1e-9 * np.max(np.abs(a))
+    assert np.array_equal(a, b)

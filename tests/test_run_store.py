@@ -70,17 +70,20 @@ def test_decoded_simulation_continues_bit_identically(name: str) -> None:
 
 
 def test_neighbour_cache_is_kept_for_exactness() -> None:
-    """100 aircraft: a rebuilt neighbour cache reorders the pair products and drifts in the last
-    bits; the checkpoint keeps the cache, so the continuation is exact."""
+    """100 aircraft: the checkpoint keeps the neighbour cache (its anchor and candidate list, which
+    set the order of the pair products and the steps at which it is rebuilt), so the continuation
+    is exact; with a cache rebuilt at the restore it is the same flight up to rounding only."""
     original = build_simulation(uniform_traffic(100, seed=3))
     step(original, 30)
     blob = encode_simulation(original)
     decoded, rebuilt = decode_simulation(blob), decode_simulation(blob)
+    assert np.array_equal(original.cache.anchor, decoded.cache.anchor)
+    assert np.array_equal(original.cache.i, decoded.cache.i) and np.array_equal(original.cache.j, decoded.cache.j)
     rebuilt.cache.invalidate()
     for sim in (original, decoded, rebuilt):
         step(sim, 40)
     assert same_world(original, decoded)
-    assert not same_world(original, rebuilt)
+    assert np.allclose(original.world.position, rebuilt.world.position, rtol=0.0, atol=1e-6)
 
 
 def test_codec_refuses_foreign_globals_and_other_formats() -> None:
