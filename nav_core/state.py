@@ -99,11 +99,20 @@ class World:
         return int(self.position.shape[0])
 
     def index_of(self, callsign: str) -> int:
-        """Row of a callsign still in the world (not exited/removed); KeyError if none."""
-        hits = np.flatnonzero((self.callsign == callsign) & in_world(self))
-        if hits.size == 0:
-            raise KeyError(callsign)
-        return int(hits[0])
+        """Row of a callsign still in the world (not exited/removed); KeyError if none.  O(1) per
+        lookup: the rows of every callsign are indexed once per World (rows are only ever appended,
+        by concat, which makes a new World; a callsign array replaced in place re-indexes)."""
+        index = self.__dict__.get("_rows_by_callsign")
+        if index is None or index[0] is not self.callsign or index[1] != self.callsign.shape[0]:
+            rows: dict[str, list[int]] = {}
+            for row, name in enumerate(self.callsign.tolist()):
+                rows.setdefault(name, []).append(row)
+            index = (self.callsign, self.callsign.shape[0], rows)
+            self.__dict__["_rows_by_callsign"] = index
+        for row in index[2].get(callsign, ()):
+            if self.status[row] <= Status.HOLDING:          # in_world
+                return row
+        raise KeyError(callsign)
 
     def copy(self) -> "World":
         values = {}

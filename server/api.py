@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, Body, Depends, FastAPI, Header, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Body, Depends, FastAPI, Header, Query, Request, Response, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
@@ -253,9 +253,16 @@ def _aircraft_router(service: SimulationService) -> APIRouter:
     router = APIRouter(prefix="/aircraft", tags=["aircraft"], responses=ERRORS)
 
     @router.get("", response_model=list[AircraftState])
-    def list_aircraft(priority: Annotated[int | None, Query(ge=0, le=1000)] = None, mode: ModeName | None = None,
-                      status: StatusName | None = None) -> list[dict[str, Any]]:
-        return service.aircraft_list(priority=priority, mode=mode, status=status)
+    def list_aircraft(response: Response, priority: Annotated[int | None, Query(ge=0, le=1000)] = None,
+                      mode: ModeName | None = None, status: StatusName | None = None,
+                      offset: Annotated[int, Query(ge=0, le=10_000_000, description="first matching aircraft to return")] = 0,
+                      limit: Annotated[int | None, Query(ge=1, le=100_000, description="page size (all when absent)")] = None
+                      ) -> list[dict[str, Any]]:
+        """The aircraft matching the filters, in a stable order; with offset/limit one page of them.
+        ``X-Total-Count`` says how many matched in all."""
+        page, total = service.aircraft_list(priority=priority, mode=mode, status=status, offset=offset, limit=limit)
+        response.headers["X-Total-Count"] = str(total)
+        return page
 
     @router.post("", response_model=AircraftState, status_code=201)
     def spawn(body: SpawnRequest, source: Source) -> dict[str, Any]:

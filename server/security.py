@@ -378,7 +378,7 @@ def install_security(app: Any, policy: AccessPolicy, *, console_index: Path | No
     # add_middleware puts each new layer outside the previous ones: innermost first
     app.add_middleware(OperatorCheck, policy=policy)
     app.add_middleware(CORSMiddleware, allow_origins=list(policy.allowed_origins), allow_methods=CORS_METHODS,
-                       allow_headers=CORS_HEADERS, allow_credentials=False)
+                       allow_headers=CORS_HEADERS, allow_credentials=False, expose_headers=["X-Total-Count"])
     app.add_middleware(OriginCheck, policy=policy)
     app.add_middleware(HostCheck, trusted_hosts=list(policy.trusted_hosts))
 

@@ -799,8 +799,10 @@ class SimulationService:
             raise NotFoundError("callsign", f"no aircraft {callsign!r} in the sector")
         return aircraft_dict(snapshot, row, snapshot.threats_of(row), snapshot.yielding_to(row))
 
-    def aircraft_list(self, priority: int | None = None, mode: str | None = None,
-                      status: str | None = None) -> list[dict[str, Any]]:
+    def aircraft_list(self, priority: int | None = None, mode: str | None = None, status: str | None = None,
+                      offset: int = 0, limit: int | None = None) -> tuple[list[dict[str, Any]], int]:
+        """The aircraft matching the filters, in row order: the page [offset, offset + limit) (all
+        from offset when limit is None) and how many matched in all."""
         snapshot = self.snapshot()
         keep = np.ones(snapshot.size, dtype=bool)
         if priority is not None:
@@ -809,11 +811,12 @@ class SimulationService:
             keep &= snapshot.mode == mode
         if status is not None:
             keep &= snapshot.status == status
-        rows = np.flatnonzero(keep)
+        matched = np.flatnonzero(keep)
+        rows = matched[offset:None if limit is None else offset + limit]
         if rows.size == 0:
-            return []
+            return [], int(matched.size)
         threats, yielding = snapshot.threat_lists
-        return [aircraft_dict(snapshot, int(row), threats[row], yielding[row]) for row in rows]
+        return [aircraft_dict(snapshot, int(row), threats[row], yielding[row]) for row in rows], int(matched.size)
 
     def field(self, callsign: str, size: int = 64) -> dict[str, Any]:
         """Phi of one aircraft over a size x size grid covering the sector (everyone else fixed)."""

@@ -96,7 +96,14 @@ def test_aircraft_list_filters_and_detail(client: TestClient) -> None:
     assert a5["phi"] is not None and 0 < a5["phi"] < 1 and a5["limited_steps"] == 0
     assert a5["path_length"] == pytest.approx(0.1, rel=0.05)       # flown: 10 steps of 0.01 s at speed 1
     assert a5["progress"] is not None and 0.5 < a5["progress"] <= 1.0 + 1e-9 and a5["stretch"] is None
-    for bad, field in (({"priority": -1}, "priority"), ({"mode": "bogus"}, "mode"), ({"status": "gone"}, "status")):
+    assert client.get("/api/aircraft").headers["x-total-count"] == "5"
+    page = client.get("/api/aircraft", params={"offset": 1, "limit": 2})
+    assert [a["callsign"] for a in page.json()] == ["A2", "A3"] and page.headers["x-total-count"] == "5"
+    assert [a["callsign"] for a in client.get("/api/aircraft", params={"offset": 4, "limit": 10}).json()] == ["A5"]
+    assert client.get("/api/aircraft", params={"offset": 9}).json() == []
+    assert client.get("/api/aircraft", params={"mode": "normal", "limit": 1}).headers["x-total-count"] == "5"
+    for bad, field in (({"priority": -1}, "priority"), ({"mode": "bogus"}, "mode"), ({"status": "gone"}, "status"),
+                       ({"limit": 0}, "limit"), ({"offset": -1}, "offset"), ({"limit": "many"}, "limit")):
         response = client.get("/api/aircraft", params=bad)
         assert response.status_code == 422 and field in fields_of(response)
 
