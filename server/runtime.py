@@ -17,6 +17,7 @@ import os
 import secrets
 import signal
 import sys
+import threading
 from types import FrameType
 from typing import Any
 
@@ -178,8 +179,22 @@ def serve_command(args: argparse.Namespace) -> int:
     def request_stop(signum: int, frame: FrameType | None) -> None:
         nonlocal stop_requested
         stop_requested = True
+        stop_service()
         if server is not None:
             server.should_exit = True
+
+    def stop_service() -> None:
+        """A multi-step request in flight ends at the next step instead of holding uvicorn's graceful
+        shutdown until its timeout (from a thread: no locks taken inside a signal handler)."""
+        threading.Thread(target=service.request_shutdown, name="nfatc-shutdown", daemon=True).start()
+
+    class Server(uvicorn.Server):
+        """uvicorn's server, which also tells the service when a signal asks it to stop (uvicorn
+        takes SIGINT / SIGTERM over while it runs)."""
+
+        def handle_exit(self, sig: int, frame: FrameType | None) -> None:
+            stop_service()
+            super().handle_exit(sig, frame)
 
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     viewer = None
@@ -196,7 +211,7 @@ def serve_command(args: argparse.Namespace) -> int:
         install_viewer_link(app, viewer)       # the console <-> viewer link (ahead of the /api fallback)
         config = uvicorn.Config(app, host=args.host, port=args.port, log_level="info", lifespan="off",
                                 timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
-        server = uvicorn.Server(config)
+        server = Server(config)
         for name in ("uvicorn.error", "uvicorn.access"):      # the stream's ?token= stays out of the logs
             logging.getLogger(name).addFilter(TokenRedactingFilter())
         service.start_runner()

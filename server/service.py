@@ -306,11 +306,17 @@ class SimulationService:
             self._thread = threading.Thread(target=self._run, name="nfatc-runner", daemon=True)
             self._thread.start()
 
-    def stop_runner(self, timeout: float = 2.0) -> None:
-        thread = self._thread
+    def request_shutdown(self) -> None:
+        """The process is stopping: the runner and any multi-step request stop at the next step
+        boundary (so an in-flight ``step`` request answers at once with the steps done), without
+        waiting here; ``close`` finishes the job."""
         self._runner_wanted = False
         self._stop.set()
         self._wake.set()
+
+    def stop_runner(self, timeout: float = 2.0) -> None:
+        thread = self._thread
+        self.request_shutdown()
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout)
             if thread.is_alive():
