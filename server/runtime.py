@@ -142,6 +142,11 @@ def serve_command(args: argparse.Namespace) -> int:
             return _fail(f"--{name.replace('_', '-')} must be >= {low}, not {getattr(args, name)}")
     if not 0.001 <= args.max_body_mb <= 1024:
         return _fail(f"--max-body-mb must be in 0.001..1024, not {args.max_body_mb:g}")
+    from nav_core import compiled
+    try:
+        compiled.kernel_name()           # NFATC_KERNEL: numpy, numba, or unset
+    except (ValueError, RuntimeError) as error:
+        return _fail(str(error))
     for name in ("port", "viewer_port"):
         value = getattr(args, name)
         if not 0 <= value <= 65535:

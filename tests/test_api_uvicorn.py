@@ -157,6 +157,13 @@ def test_bad_arguments_print_one_line_and_exit_2(argv: list[str], words: str, ca
     assert err.count("\n") == 1 and words in err
 
 
+def test_a_bad_kernel_setting_is_refused_before_serving(monkeypatch, capsys) -> None:
+    monkeypatch.setenv("NFATC_KERNEL", "fortran")
+    assert main(["serve", "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "NFATC_KERNEL" in err and "fortran" in err
+
+
 def test_bad_scenario_file_names_the_field(tmp_path: Path, capsys) -> None:
     path = tmp_path / "broken.yaml"
     path.write_text("name: broken\nsector_radius: 10\nsensing_range: 3\n"
