@@ -545,12 +545,10 @@ def _own_velocity(R, K, mean_speed, psi_end):
     """Own velocity on the new heading, once per row and candidate: V cos(psi_end), V sin(psi_end)."""
     v3x_row = np.empty((R, K))
     v3y_row = np.empty((R, K))
-    cs = mean_speed.shape[1] > 1
-    cpsi = psi_end.shape[1] > 1
     for o in range(R):
         for k in range(K):
-            speed = mean_speed[o, k if cs else 0]
-            heading = psi_end[o, k if cpsi else 0]
+            speed = mean_speed[o, k]
+            heading = psi_end[o, k]
             v3x_row[o, k] = speed * math.cos(heading)
             v3y_row[o, k] = speed * math.sin(heading)
     return v3x_row, v3y_row
@@ -559,19 +557,12 @@ def _own_velocity(R, K, mean_speed, psi_end):
 def _nearest_approach(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, dx, dy,
                       vjx, vjy, need2, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn):
     """(P, K) best d2, entry time, end d2 (resolution.nearest_approach, per element).  Own arrays are
-    (R, K) or (R, 1) (broadcast along the candidates)."""
+    (R, K) (the wrapper repeats a (R, 1) column along the candidates)."""
     P = owner_row.shape[0]
     R = t_mid.shape[0]
     best = np.empty((P, K))
     entry = np.empty((P, K))
     end = np.empty((P, K))
-    cT = T.shape[1] > 1
-    cm = t_mid.shape[1] > 1
-    ce = t_end.shape[1] > 1
-    cmx = mid_x.shape[1] > 1
-    cmy = mid_y.shape[1] > 1
-    cex = end_x.shape[1] > 1
-    cey = end_y.shape[1] > 1
     v3x_row, v3y_row = _own_velocity(R, K, mean_speed, psi_end)
     for p in range(P):
         o = owner_row[p]
@@ -581,9 +572,9 @@ def _nearest_approach(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, p
         turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m = _threat_setup(p, has_turn, psi_j, speed_j, w_j)
         for k in range(K):
             best[p, k], entry[p, k], end[p, k] = _pair_path(
-                dx[p], dy[p], need2[p], t_mid[o, k if cm else 0], t_end[o, k if ce else 0], T[o, k if cT else 0],
-                mid_x[o, k if cmx else 0], mid_y[o, k if cmy else 0], end_x[o, k if cex else 0],
-                end_y[o, k if cey else 0], v3x_row[o, k], v3y_row[o, k], recip, vx0, vy0, vjx[p], vjy[p], has_turn,
+                dx[p], dy[p], need2[p], t_mid[o, k], t_end[o, k], T[o, k],
+                mid_x[o, k], mid_y[o, k], end_x[o, k],
+                end_y[o, k], v3x_row[o, k], v3y_row[o, k], recip, vx0, vy0, vjx[p], vjy[p], has_turn,
                 turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
     return best, entry, end
 
@@ -651,13 +642,6 @@ def _reduce_violations(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, 
     firm_violated = np.zeros((rows, K), dtype=np.bool_)
     end_ratio = np.empty((rows, K))
     clearance = np.empty((rows, K))
-    cT = T.shape[1] > 1
-    cm = t_mid.shape[1] > 1
-    ce = t_end.shape[1] > 1
-    cmx = mid_x.shape[1] > 1
-    cmy = mid_y.shape[1] > 1
-    cex = end_x.shape[1] > 1
-    cey = end_y.shape[1] > 1
     v3x_row, v3y_row = _own_velocity(R, K, mean_speed, psi_end)
     width = 0
     for r in range(rows):
@@ -704,9 +688,9 @@ def _reduce_violations(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, 
                 n_p = need[p]
                 n2 = n_p * n_p
                 best, entry, end = _pair_path(
-                    dx[p], dy[p], n2, t_mid[o, k if cm else 0], t_end[o, k if ce else 0], T[o, k if cT else 0],
-                    mid_x[o, k if cmx else 0], mid_y[o, k if cmy else 0], end_x[o, k if cex else 0],
-                    end_y[o, k if cey else 0], v3x_row[o, k], v3y_row[o, k], recip,
+                    dx[p], dy[p], n2, t_mid[o, k], t_end[o, k], T[o, k],
+                    mid_x[o, k], mid_y[o, k], end_x[o, k],
+                    end_y[o, k], v3x_row[o, k], v3y_row[o, k], recip,
                     vel_x[o] if recip else 0.0, vel_y[o] if recip else 0.0, vjx[p], vjy[p], has_turn,
                     turning_run[i], h_run[i], v_run[i], w_run[i], radius_run[i], cos_h_run[i], sin_h_run[i],
                     cos_m_run[i], sin_m_run[i])
@@ -849,8 +833,10 @@ def other_rate(forward: dict[str, Any], vx: np.ndarray, vy: np.ndarray) -> np.nd
 
 
 def _own_2d(a: Any, shape: tuple[int, int]) -> np.ndarray:
+    """An own-path array as the kernels read it: (rows, K) float64, contiguous (a (rows, 1) column,
+    or a scalar, repeated along the candidates; rows x K is small next to the pairs)."""
     a = np.asarray(a, dtype=np.float64)
-    if a.ndim == 2 and a.shape[0] == shape[0] and a.shape[1] in (1, shape[1]):
+    if a.shape == shape:
         return np.ascontiguousarray(a)
     return np.ascontiguousarray(np.broadcast_to(a, shape))
 
@@ -884,20 +870,14 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
                              _f64(need2), twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn)
 
 
-# resolution.reduce_violations' penalty constants that are literals there today: read from
-# nav_core.resolution under these names when it defines them (a change there is followed), else these
-PENALTY_CONSTANTS = {"PENALTY_OFFSET": 0.25,       # (0.25 + soon)(0.25 + depth)
-                     "OPENING_TOLERANCE": 1e-6}    # inside the margin: d2 < d0 (1 - 1e-6) is closing in
-
-
 def reduce_violations(own: tuple, owner_local: np.ndarray, starts: np.ndarray, dx: np.ndarray, dy: np.ndarray,
                       vjx: np.ndarray, vjy: np.ndarray, need: np.ndarray, separation: np.ndarray,
                       horizon: np.ndarray, firm: np.ndarray | None, reciprocal: np.ndarray | None,
                       velocity: tuple[np.ndarray, np.ndarray] | None, threat_turn: tuple | None):
     """resolution.reduce_violations, compiled and fused: the same arguments, the same Violations
     ((rows, K) each; rows = len(starts), the runs as np.*.reduceat takes them), without the (P, K)
-    arrays of the numpy reference.  WORST_WEIGHT, FIRM_WEIGHT (and PENALTY_CONSTANTS, where
-    resolution defines them) are read from nav_core.resolution at every call."""
+    arrays of the numpy reference.  WORST_WEIGHT, FIRM_WEIGHT, PENALTY_OFFSET and OPENING_TOLERANCE
+    are read from nav_core.resolution at every call (a change there is followed)."""
     from . import resolution as res      # resolution imports this module: not at module level
     ensure_compiled()
     t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end = own
@@ -930,8 +910,8 @@ def reduce_violations(own: tuple, owner_local: np.ndarray, starts: np.ndarray, d
     firm_ = np.ascontiguousarray(firm, dtype=np.bool_) if has_firm else np.zeros(0, dtype=np.bool_)
     has_turn = threat_turn is not None
     psi_j, speed_j, w_j = (_f64(a) for a in threat_turn) if has_turn else (_EMPTY, _EMPTY, _EMPTY)
-    offset = float(getattr(res, "PENALTY_OFFSET", PENALTY_CONSTANTS["PENALTY_OFFSET"]))
-    opening = 1.0 - float(getattr(res, "OPENING_TOLERANCE", PENALTY_CONSTANTS["OPENING_TOLERANCE"]))
+    offset = float(res.PENALTY_OFFSET)
+    opening = 1.0 - float(res.OPENING_TOLERANCE)
     feasible, conflict_cost, firm_violated, end_ratio, clearance = _reduce_violations(
         *own2, K, owner, runs, _f64(dx), _f64(dy), _f64(vjx), _f64(vjy), _f64(need), _f64(separation),
         _f64(horizon), firm_, has_firm, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn,
