@@ -551,6 +551,19 @@ class Simulation:
             saved[f.name] = value
         return saved
 
+    def fork(self) -> "Simulation":
+        """An independent twin to step while this one stays readable and commandable.
+
+        Every mutable field is copied as ``checkpoint`` copies it; the neighbour cache is shallow-copied
+        (its arrays are replaced on a rebuild, never written in place), so the twin reuses the current
+        candidate pairs and a command on this one (which may invalidate its cache) never touches the
+        twin's.  The service steps the twin off its lock and adopts it (``server.service``)."""
+        twin = copy.copy(self)
+        for name, value in self.checkpoint().items():
+            setattr(twin, name, value)
+        twin.cache = copy.copy(self.cache)
+        return twin
+
     def restore(self, saved: dict[str, Any]) -> None:
         for name, value in saved.items():
             setattr(self, name, value)

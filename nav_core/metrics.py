@@ -183,7 +183,7 @@ def aircraft_summary(sim: Simulation) -> list[dict[str, Any]]:
     return out
 
 
-def run_metrics(sim: Simulation, units: Units | None = None) -> dict[str, Any]:
+def run_metrics(sim: Simulation, units: Units | None = None, figures: FlightFigures | None = None) -> dict[str, Any]:
     """The run's scalar figures, vectorised over every row ever in the world (cheap enough to take
     after every step).
 
@@ -204,7 +204,7 @@ def run_metrics(sim: Simulation, units: Units | None = None) -> dict[str, Any]:
     avoided a lower class that had not got out of its way (GuardParams.last_resort_time)."""
     w = sim.world
     bound = sim.bound
-    figures = flight_figures(sim)
+    figures = flight_figures(sim) if figures is None else figures     # the caller may have them already
     arrived = figures.arrived
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = w.arrival_time[arrived] / bound[arrived]

@@ -25,9 +25,13 @@ One process writes a store at a time: an exclusive lock on ``<file>.lock`` is he
 
 Threads.  One writer connection, owned by a background thread fed by a bounded queue: the ``add_*``
 calls only enqueue (they block when the queue is full, slowing the producer instead of growing
-memory), and the thread commits whatever has queued up as one transaction.  Heavy encoding (zlib of
-sample columns, a deferred checkpoint encoder) runs on that thread, outside the transaction.
-:meth:`RunStore.flush` waits until everything submitted before it is committed.  Reads open their
+memory), and the thread commits whatever has queued up as one transaction.  Encoding of sample
+columns (zlib) runs on that thread, outside the transaction; a checkpoint's encoder (pickle and zlib
+of the whole world: ~100 ms at 10k aircraft) runs on a second thread, which queues the encoded
+checkpoint for the writer, so a commit never waits behind a checkpoint being encoded.
+:meth:`RunStore.flush` waits until everything submitted before it is committed, checkpoints
+included; ``flush(records_only=True)`` (an operator's command being acknowledged) only for the
+records, events and samples: a checkpoint still being encoded lands after it.  Reads open their
 own read-only connections: WAL lets them run concurrently with the writer and see only committed
 transactions.
 
@@ -70,6 +74,7 @@ from .checkpoint_codec import capture_state, encode_state
 SCHEMA_VERSION = 1
 CHECKPOINTS_KEPT = 5           # newest checkpoints kept per run
 QUEUE_LIMIT = 10_000           # writes waiting for the writer thread; add_* blocks beyond
+ENCODE_QUEUE_LIMIT = 8          # checkpoints waiting to be encoded at most (the producer blocks beyond)
 BATCH_LIMIT = 2_000            # writes per transaction at most
 SAMPLE_COMPRESSION = 1         # zlib level of sample columns
 TIME_TOLERANCE = 1e-9         # relative slack of the sample time range bounds
@@ -491,6 +496,9 @@ class RunStore(RunReader):
         self._closed = False
         self._writer = threading.Thread(target=self._write_loop, name="run-store-writer", daemon=True)
         self._writer.start()
+        self._encodes: queue.Queue[Any] = queue.Queue(maxsize=ENCODE_QUEUE_LIMIT)
+        self._encoder = threading.Thread(target=self._encode_loop, name="run-store-encoder", daemon=True)
+        self._encoder.start()
 
     def _open(self) -> None:
         """Check the file, open the writer connection (WAL), create or check the schema."""
@@ -576,18 +584,40 @@ class RunStore(RunReader):
         return record
 
     def add_checkpoint(self, run_id: int, t: float, step: int, blob: bytes | Callable[[], bytes]) -> None:
-        """A checkpoint (bytes, or a function that makes them, called on the writer thread); the
+        """A checkpoint (bytes, or a function that makes them, called on the encoder thread); the
         newest CHECKPOINTS_KEPT of the run are kept."""
+        if callable(blob):
+            if self._closed:
+                raise StoreError("the run store is closed")
+            self._encodes.put((run_id, t, step, blob))
+            return
+        self._submit(self._checkpoint_write(run_id, t, step, blob))
 
+    def _checkpoint_write(self, run_id: int, t: float, step: int, data: bytes) -> _Write:
         def prepare() -> list[tuple[str, list[tuple[Any, ...]]]]:
-            data = blob() if callable(blob) else blob
             return [("INSERT INTO checkpoints (run_id, t, step, blob) VALUES (?, ?, ?, ?)",
                      [(run_id, float(t), int(step), sqlite3.Binary(data))]),
                     ("DELETE FROM checkpoints WHERE run_id = ? AND id NOT IN "
                      "(SELECT id FROM checkpoints WHERE run_id = ? ORDER BY id DESC LIMIT ?)",
                      [(run_id, run_id, CHECKPOINTS_KEPT)])]
 
-        self._submit(_Write(prepare, (run_id, float(t), int(step))))
+        return _Write(prepare, (run_id, float(t), int(step)))
+
+    def _encode_loop(self) -> None:
+        """The checkpoint encoder: encodes in order and hands each result (and each flush marker, so
+        a full flush waits for the checkpoints before it) to the writer."""
+        while True:
+            item = self._encodes.get()
+            if item is _STOP or isinstance(item, _Flush):
+                self._queue.put(item)
+                if item is _STOP:
+                    return
+                continue
+            run_id, t, step, encode = item
+            try:
+                self._queue.put(self._checkpoint_write(run_id, t, step, encode()))
+            except Exception as error:      # a failing encoder: that checkpoint only
+                self._pending_error = StoreError(f"a checkpoint was dropped: {error!r}")
 
     def add_sample(self, run_id: int, t: float, step: int, callsign: np.ndarray, x: np.ndarray, y: np.ndarray,
                    heading: np.ndarray, speed: np.ndarray, priority: np.ndarray, mode: np.ndarray,
@@ -621,11 +651,14 @@ class RunStore(RunReader):
                                       "updated = excluded.updated", [row])]))
         self.flush()
 
-    def flush(self, timeout: float | None = 30.0) -> None:
-        """Block until everything submitted before this call is committed.  Raises StoreError if a
-        write failed since the last flush, TimeoutError if the writer did not get there in time."""
+    def flush(self, timeout: float | None = 30.0, records_only: bool = False) -> None:
+        """Block until everything submitted before this call is committed (``records_only``: but the
+        checkpoints still being encoded).  Raises StoreError if a write failed since the last flush,
+        TimeoutError if the writer did not get there in time."""
         marker = _Flush(threading.Event())
-        self._submit(marker)
+        if self._closed:
+            raise StoreError("the run store is closed")
+        (self._queue if records_only else self._encodes).put(marker)
         if not marker.done.wait(timeout):
             raise TimeoutError(f"run store writes not committed within {timeout} s")
         if marker.error is not None:
@@ -636,7 +669,8 @@ class RunStore(RunReader):
         if self._closed:
             return
         self._closed = True
-        self._queue.put(_STOP)
+        self._encodes.put(_STOP)            # the encoder passes it on to the writer when it is done
+        self._encoder.join(timeout)
         self._writer.join(timeout)
         if not self._writer.is_alive():
             self._db.close()
@@ -652,7 +686,7 @@ class RunStore(RunReader):
         stop = False
         while not stop:
             items = [self._queue.get()]
-            while len(items) < BATCH_LIMIT:
+            while len(items) < BATCH_LIMIT and not isinstance(items[-1], _Flush):   # a flush waits for no later write
                 try:
                     items.append(self._queue.get_nowait())
                 except queue.Empty:

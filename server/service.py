@@ -7,15 +7,24 @@ REST calls, the 3D viewer's GUI, the runner's own steps — goes through one loc
 command queue; readers only ever get the latest immutable :class:`~server.snapshot.Snapshot`.
 
 Threading model
-    * A command is a closure applied at a step boundary, in submission order.  While the runner is
-      playing, the caller queues it, wakes the runner and waits for the result (or the exception);
-      while paused (or with no runner) the caller applies it at once on its own thread, under the
-      same lock.  A command that raises changes nothing (the simulation is checkpointed first).
+    * A command is a closure applied under the simulation lock, in submission order, on the
+      caller's own thread.  A command that raises changes nothing (the simulation is checkpointed
+      first).  Only a ``step`` command sent while the runner plays, and any command sent while a
+      caller's multi-step request holds the world, is queued and applied by that thread between its
+      steps (the caller waits for the result or the exception).
     * The runner thread steps in real time x speed (several steps per wake-up when dt is small,
-      never more than ``LAG_LIMIT`` wall seconds behind), or as fast as possible with speed None,
-      releasing the lock between steps.
-    * An exception inside a step restores the pre-step state, pauses the simulation, logs an
-      ``error`` event and shows in the status; the last good snapshot stays readable.
+      never more than ``LAG_LIMIT`` wall seconds behind), or as fast as possible with speed None.
+      It computes each step off the lock, on a fork of the world (``Simulation.fork``), and holds
+      the lock only to fork and to adopt the result, so a command never waits for a step: it is
+      applied to the live world at once (its answer and the snapshot show it), journaled, and
+      applied again to the stepped fork when it is adopted, so the step after the one in progress
+      is the first computed with it (``applies_at_step`` says which).  A load or reset during a step
+      voids the step; so does a pause (the world stays where the pause found it).  A replayed
+      command that no longer applies (its aircraft left the sector in that step) is logged as a
+      ``command_void`` event.
+    * An exception inside a step leaves the live world as it was before the step, pauses the
+      simulation, logs an ``error`` event and shows in the status; the last good snapshot stays
+      readable.
 """
 
 from __future__ import annotations
@@ -56,7 +65,9 @@ logger = logging.getLogger("nfatc.service")
 
 COMMAND_PICKUP_TIMEOUT = 10.0   # s a caller waits for the runner to take its command
 COMMAND_RUN_TIMEOUT = 600.0     # s a caller waits for a taken command to finish (long manual steps)
+COMMAND_CHECKPOINT_INTERVAL = 1.0   # s of wall time between the checkpoints commands ask for, at most
 MAX_BATCH_WALL = 0.1            # s of stepping before the runner re-reads the clock
+REPLAYED_COMMANDS = frozenset({"patch_aircraft", "spawn", "remove", "configure"})   # change the world itself
 IDLE_WAIT = 0.25                # s the paused runner sleeps between looks at its queue
 RESUMABLE = ("live", "stopped")   # run states a restart goes on with (live: the process died)
 # commands whose effect on the world is checkpointed at once, so a restart never loses an acknowledged change
@@ -127,6 +138,17 @@ class Command:
         self.snapshot: Snapshot | None = None
 
 
+class _InFlight:
+    """The step the runner is computing off the lock: the world it forked, and the commands applied
+    to that world meanwhile (to replay on the fork when it is adopted)."""
+
+    __slots__ = ("base", "journal")
+
+    def __init__(self, base: Simulation):
+        self.base = base
+        self.journal: list[Command] = []
+
+
 # ---------------------------------------------------------------------------- the service
 class SimulationService:
     """The one owner of the Simulation.  See the module docstring for the threading model."""
@@ -147,6 +169,10 @@ class SimulationService:
         self._runner_crashes: deque[float] = deque()   # monotonic times of recent runner crashes
         self._runner_error: str | None = None       # the last crash, while it is recent or the runner is down
         self._stepper: threading.Thread | None = None  # a caller doing a multi-step request step by step
+        self._in_flight: _InFlight | None = None    # the runner's step being computed off the lock
+        self._replaying = False                     # replaying journaled commands on an adopted fork
+        self._checkpoint_due = False                # a command asked for a checkpoint (coalesced)
+        self._checkpoint_wall = -math.inf           # monotonic time of the last checkpoint written
         self.max_aircraft = int(max_aircraft)
         self.store = store
         self._run_id: int | None = None
@@ -255,15 +281,38 @@ class SimulationService:
         self._run_id = self.store.start_run(scenario.name, scenario.model_dump(mode="json", exclude_none=True), source)
         self._recorder = RunRecorder(self.store, self._run_id, self._sim)
 
+    def _checkpoint_after_command(self, stepping: bool) -> None:
+        """A checkpoint that includes an operator's change (lock held).  With a runner alive it is
+        coalesced: written after the step in progress (which replays the change) or at the runner's
+        next look at the clock, so a burst of commands costs one checkpoint, not one each (at 10k
+        aircraft a checkpoint is ~100 ms of the store writer's time).  Without a runner: now."""
+        if stepping or self._runner_alive:
+            self._checkpoint_due = True
+        else:
+            self._checkpoint_now()
+
+    def _checkpoint_if_due(self, force: bool = False) -> None:
+        """Write the coalesced checkpoint a command asked for, at most every COMMAND_CHECKPOINT_INTERVAL
+        wall seconds (``force``: now, e.g. as the runner stops)."""
+        now = time.monotonic()
+        if self._checkpoint_due and (force or now - self._checkpoint_wall >= COMMAND_CHECKPOINT_INTERVAL):
+            self._checkpoint_due = False
+            self._checkpoint_now()
+
     def _checkpoint_now(self) -> None:
+        self._checkpoint_wall = time.monotonic()
+        self._write_checkpoint()
+
+    def _write_checkpoint(self) -> None:
         if self._recorder is not None:
             self._recorder.checkpoint(self._sim)
 
-    def _flush_store(self) -> None:
-        """Wait until everything recorded so far is committed (after a command: it is acknowledged)."""
+    def _flush_store(self, records_only: bool = False) -> None:
+        """Wait until everything recorded so far is committed (after a command: it is acknowledged;
+        ``records_only``: a checkpoint being encoded may land after)."""
         if self.store is not None:
             try:
-                self.store.flush()
+                self.store.flush(records_only=records_only)
             except Exception as error:
                 logger.error("run store: %s", error)
                 self._store_error = f"{type(error).__name__}: {error}"
@@ -341,22 +390,21 @@ class SimulationService:
                 with self._queue_lock:
                     self._runner_alive = False
                 self._drain_locked()
+                self._checkpoint_if_due(force=True)
 
     def _run_once(self) -> None:
         """One look at the clock: drain commands, then step what is due (or wait)."""
         self._wake.clear()
         with self._lock:
             self._drain_locked()
+            self._checkpoint_if_due()
             running, speed = self._running, self._speed
             dt, sim_time, timeline = self._sim.config.dt, self._sim.world.time, self._pacer.timeline
         if not running:
             self._wake.wait(IDLE_WAIT)
             return
         if speed is None:
-            with self._lock:
-                self._drain_locked()
-                if self._running and self._speed is None:
-                    self._step_locked()
+            self._step_forked(lambda: self._running and self._speed is None)
             time.sleep(0)          # hand the GIL to the API threads between steps
             return
         due, wait = self._pacer.due(sim_time, dt, speed, time.monotonic())
@@ -365,13 +413,83 @@ class SimulationService:
             return
         batch_end = time.monotonic() + MAX_BATCH_WALL
         for _ in range(due):
-            with self._lock:
-                self._drain_locked()
-                if not self._running or self._speed != speed or self._pacer.timeline != timeline:
-                    break
-                self._step_locked()
+            if not self._step_forked(lambda: self._running and self._speed == speed
+                                     and self._pacer.timeline == timeline):
+                break
             if self._stop.is_set() or time.monotonic() > batch_end:
                 break
+
+    def _step_forked(self, wanted: Callable[[], bool]) -> bool:
+        """One runner step: fork the world under the lock, step the fork off it, adopt it under the lock.
+
+        ``wanted`` (read under the lock) says whether to step at all.  Returns whether a step was
+        adopted; a failing step (exception, non-finite state, injected fault) leaves the live world
+        as it was, pauses and logs (``_fail``)."""
+        with self._lock:
+            self._drain_locked()
+            if not wanted():
+                return False
+            base = self._sim
+            work = base.fork()
+            flight = self._in_flight = _InFlight(base)
+            hook = self.before_step
+        started = time.perf_counter()
+        error: Exception | None = None
+        try:
+            if hook is not None:
+                hook(work)
+            work.step()
+            check_world_finite(work)
+        except Exception as caught:
+            error = caught
+        step_s = time.perf_counter() - started
+        with self._lock:
+            self._in_flight = None
+            if self._sim is not base:               # loaded or reset meanwhile: the step is void
+                return False
+            if error is None and self._fault_countdown is not None:
+                self._fault_countdown -= 1
+                if self._fault_countdown <= 0:
+                    self._fault_countdown = None
+                    try:
+                        raise InjectedFault(self._fault_message)    # raised, so it has a traceback
+                    except InjectedFault as fault:
+                        error = fault
+            if error is not None:
+                self._fail(error)
+                return False
+            if not self._running:                   # paused meanwhile: the world stays where the pause found it
+                return False
+            self._adopt(work, flight.journal)
+            self._after_step(step_s)
+        return True
+
+    def _adopt(self, work: Simulation, journal: list[Command]) -> None:
+        """Make the stepped fork the live world and replay on it the commands applied during its step
+        (their events and audit rows were written when they were first applied)."""
+        if self._snapshot_of is self._sim:
+            self._snapshot_of = work                # the same run, one step on
+        self._sim = work
+        if not journal:
+            return
+        kept, void = len(work.events), []
+        self._replaying = True
+        try:
+            for command in journal:
+                saved = work.checkpoint()
+                try:
+                    command.apply()
+                except Exception as error:          # e.g. its aircraft left the sector in that step
+                    work.restore(saved)
+                    void.append({"type": "command_void", "command": command.name, "source": command.source,
+                                 "params": dict(command.params), "message": f"{type(error).__name__}: {error}"})
+                if command.name in CHECKPOINTED_COMMANDS:
+                    self._checkpoint_due = True
+        finally:
+            self._replaying = False
+            del work.events[kept:]
+        if void:
+            self._record(void)
 
     def _crashed(self, error: Exception) -> bool:
         """The runner loop raised: log it (error event, status, health), pause, and say whether to go on.
@@ -405,16 +523,18 @@ class SimulationService:
     def _submit(self, name: str, apply: Callable[[], Any], source: str = "api",
                 pickup_timeout: float = COMMAND_PICKUP_TIMEOUT, undo: bool = True,
                 params: dict[str, Any] | None = None, audit: bool = True) -> tuple[Any, Snapshot]:
-        """Apply ``apply`` at the next step boundary, in order; return (result, snapshot after it).
+        """Apply ``apply`` now, under the lock, in order; return (result, snapshot after it).
 
-        Queued for the runner while it plays (without touching the simulation lock, so a slow step
-        never blocks the caller past ``pickup_timeout``); applied here, under the lock, otherwise.
+        Applied here, on the caller's thread (the runner steps off the lock; see the module
+        docstring), unless it must go between the steps of another thread: a ``step`` while the runner
+        plays, anything while a multi-step request runs.  Then it is queued for that thread (without
+        touching the simulation lock, so a slow step never blocks the caller past ``pickup_timeout``).
         """
         command = Command(name, apply, source, undo, params, audit)
         with self._queue_lock:
             me = threading.current_thread()
             queued = me is not self._thread and me is not self._stepper and (
-                (self._runner_alive and self._running) or self._stepper is not None)
+                self._stepper is not None or (name == "step" and self._runner_alive and self._running))
             if queued:
                 self._queue.append(command)
         if queued:
@@ -437,7 +557,7 @@ class SimulationService:
             finally:
                 self._lock.release()
         if audit:
-            self._flush_store()            # an acknowledged command is on disk
+            self._flush_store(records_only=True)    # an acknowledged command is on disk (its audit row)
         if command.error is not None:
             raise command.error
         return command.result, command.snapshot
@@ -466,8 +586,12 @@ class SimulationService:
             if command.audit:
                 self._audit(command.name, command.source, command.client, command.params, command.error,
                             command.result if isinstance(command.result, dict) else None)
+            flight = self._in_flight
+            stepping = flight is not None and flight.base is self._sim
+            if command.error is None and stepping and command.name in REPLAYED_COMMANDS:
+                flight.journal.append(command)      # replayed on the step in progress when it is adopted
             if command.error is None and command.name in CHECKPOINTED_COMMANDS:
-                self._checkpoint_now()
+                self._checkpoint_after_command(stepping)
             if self._sim is not sim or self._sim.world.time != sim_time:
                 self._pacer.anchor(self._sim.world.time)
                 self._meter.restart(self._sim.config.dt, self._speed)
@@ -492,7 +616,9 @@ class SimulationService:
         return self._snapshot
 
     def _record(self, events: list[dict[str, Any]]) -> None:
-        """Stamp service events with the clock and add them to the log."""
+        """Stamp service events with the clock and add them to the log (not again for a replayed command)."""
+        if self._replaying:
+            return
         world = self._sim.world
         for event in events:
             event.setdefault("t", float(world.time))
@@ -536,15 +662,19 @@ class SimulationService:
             sim.restore(saved)
             self._fail(error)
             return False
-        step_s = time.perf_counter() - started
+        self._after_step(time.perf_counter() - started)
+        return True
+
+    def _after_step(self, step_s: float) -> None:
+        """The bookkeeping of a step just taken (lock held): events, recording, snapshot, step meter."""
         self._collect_events(None)
         if self._recorder is not None:
-            self._recorder.after_step(sim, [])      # samples at 1 Hz, checkpoints every 10 s of sim time
+            self._recorder.after_step(self._sim, [])   # samples at 1 Hz, checkpoints every 10 s of sim time
+        self._checkpoint_if_due()
         started = time.perf_counter()
         snapshot = self._publish()
         self._meter.record(step_s, time.perf_counter() - started, snapshot.size, snapshot.time, snapshot.step,
                            self._pacer.last_clamp)
-        return True
 
     def _fail(self, error: Exception) -> None:
         frames = _frames(error)
@@ -557,6 +687,13 @@ class SimulationService:
         self._record([{"type": "error", "source": "runner", "message": message, "traceback": frames,
                        "failed_step": int(self._sim.world.step_index) + 1}])
         self._publish()
+
+    def _first_step_with_change(self) -> int:
+        """The first step computed with a change made now (lock held): the next step, or the one after
+        the step the runner is computing."""
+        step = int(self._sim.world.step_index) + 1
+        flight = self._in_flight
+        return step + 1 if flight is not None and flight.base is self._sim else step
 
     def _index(self, callsign: str) -> int:
         try:
@@ -751,7 +888,7 @@ class SimulationService:
                 self._sim.retarget(callsign, goal[0], goal[1], source=source)
             if desired is not None:
                 self._sim.set_desired_speed(callsign, max(desired, 1e-12), source=source)
-            return int(world.step_index) + 1
+            return self._first_step_with_change()
         applies_at, snapshot = self._submit("patch_aircraft", apply, source,
                                             params={"callsign": callsign, **patch.model_dump(exclude_none=True)})
         return {"aircraft": self.aircraft_detail(callsign, snapshot), "applies_at_step": applies_at}

@@ -132,13 +132,14 @@ def _frozen(array: np.ndarray) -> np.ndarray:
     return array
 
 
-def run_metrics(sim: Simulation, units: Units | None = None) -> dict[str, Any]:
+def run_metrics(sim: Simulation, units: Units | None = None,
+                figures: nav_metrics.FlightFigures | None = None) -> dict[str, Any]:
     """GET /api/simulation's metrics: nav_core's run metrics (see nav_core.metrics.run_metrics for
     every key), speed changes in the scenario's display units, ``limited_steps`` named
     ``limited_steps_total``.  ``still_flying``: controlled aircraft active, not arrived;
     ``stalled``: aircraft found stalled at least once; ``stuck`` = ``still_flying`` (deprecated
     alias, kept for old clients; it used to mean an aircraft nearly stopped short of its target)."""
-    m = nav_metrics.run_metrics(sim, units)
+    m = nav_metrics.run_metrics(sim, units, figures)
     m["limited_steps_total"] = m.pop("limited_steps")
     return m
 
@@ -236,7 +237,7 @@ def build_snapshot(sim: Simulation, *, version: int, running: bool, sim_speed: f
         stretch=_frozen(pick(figures.stretch)),
         threat_owner=_frozen(np.ascontiguousarray(threat_owner, dtype=np.int64)),
         threat_other=_frozen(np.ascontiguousarray(threat_other, dtype=np.int64)),
-        metrics=run_metrics(sim, units),
+        metrics=run_metrics(sim, units, figures),
         counts=_counts(world.status, priority, mode_code),
         params=params,
         error=error,

@@ -224,6 +224,28 @@ def test_a_failed_write_is_reported_by_flush(store: RunStore) -> None:
     assert store.events(run)[0][0]["seq"] == 1 and store.last_checkpoint(run) is None
 
 
+def test_a_command_flush_does_not_wait_for_a_checkpoint_being_encoded(store: RunStore) -> None:
+    run = store.start_run("r", {}, "api")
+    release, encoding = threading.Event(), threading.Event()
+
+    def slow_encoder() -> bytes:
+        encoding.set()
+        assert release.wait(10)
+        return b"late checkpoint"
+
+    store.add_checkpoint(run, 1.0, 1, slow_encoder)
+    assert encoding.wait(5)
+    store.add_command(run, seq_hint=None, t=1.0, step=1, name="patch_aircraft", source="api", client=None,
+                      params={"callsign": "A1"}, ok=True)
+    store.flush(timeout=5, records_only=True)          # the audit row is committed while the encoder is busy
+    assert len(store.commands(run)[0]) == 1 and store.last_checkpoint(run) is None
+    with pytest.raises(TimeoutError):
+        store.flush(timeout=0.2)                        # a full flush waits for the checkpoint
+    release.set()
+    store.flush(timeout=10)
+    assert store.last_checkpoint(run) == (1.0, 1, b"late checkpoint")
+
+
 CHILD = """
 import os, signal, sys
 from nav_core.scenario import build_simulation, load_scenario

@@ -281,15 +281,62 @@ def test_runner_applies_commands_in_order(running_service: SimulationService) ->
     assert service.step(5)["step"] == paused_at + 5
 
 
-def test_a_command_the_runner_does_not_take_in_time_is_dropped(running_service: SimulationService) -> None:
+def test_a_command_does_not_wait_for_the_step_in_progress(running_service: SimulationService) -> None:
+    """The runner steps a fork off the lock: a command is applied at once, and replayed on the step."""
+    service = running_service
+    release, inside = threading.Event(), threading.Event()
+
+    def stuck(sim) -> None:
+        inside.set()
+        release.wait(10)
+    wait_for(lambda: service.snapshot().step > 2)
+    service.before_step = stuck                                     # the runner is stuck inside a step
+    assert inside.wait(5)
+    at = service.snapshot().step
+    started = time.monotonic()
+    result = service.patch_aircraft("A5", priority=0)
+    assert time.monotonic() - started < 1.0                         # did not wait for the stuck step
+    assert result["aircraft"]["priority"] == 0 and result["applies_at_step"] == at + 2
+    assert service.snapshot().step == at                            # the step in progress is not adopted yet
+    service.before_step = None
+    release.set()
+    wait_for(lambda: service.snapshot().step > at + 1)
+    assert service.aircraft_detail("A5")["priority"] == 0           # replayed on the adopted step
+    changes = [e for e in service.events(type="priority_change") if e.get("callsign") == "A5"]
+    assert len(changes) == 1 and changes[0]["step"] == at           # logged once, when it was applied
+
+
+def test_a_replayed_command_that_no_longer_applies_is_logged_void(running_service: SimulationService) -> None:
+    service = running_service
+    release, inside = threading.Event(), threading.Event()
+
+    def leaves(sim) -> None:                                        # A5 leaves the sector in this step
+        sim.remove("A5", source="test")
+        inside.set()
+        release.wait(10)
+    wait_for(lambda: service.snapshot().step > 2)
+    service.before_step = leaves
+    assert inside.wait(5)
+    service.patch_aircraft("A5", priority=2)                        # still in the live world: applied
+    service.before_step = None
+    release.set()
+    wait_for(lambda: service.events(type="command_void"))
+    void = service.events(type="command_void")[-1]
+    assert void["command"] == "patch_aircraft" and void["params"]["callsign"] == "A5"
+    assert "A5" in void["message"]
+    assert "A5" not in service.snapshot().callsign.tolist() or \
+        service.aircraft_detail("A5")["status"] != "active"
+
+
+def test_a_step_the_runner_does_not_take_in_time_is_dropped(running_service: SimulationService) -> None:
     service = running_service
     release = threading.Event()
     service.before_step = lambda sim: release.wait(10)            # the runner is stuck inside a step
     wait_for(lambda: service.runner_alive)
     time.sleep(0.05)
     applied = []
-    with pytest.raises(ServiceBusy):
-        service._submit("late", lambda: applied.append(1), "test", pickup_timeout=0.2)
+    with pytest.raises(ServiceBusy):                                # a step goes between the runner's steps
+        service._submit("step", lambda: applied.append(1), "test", pickup_timeout=0.2)
     service.before_step = None
     release.set()
     service.pause()
