@@ -16,11 +16,11 @@ import json
 import logging
 import math
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, Body, Depends, FastAPI, Header, Query, Request, Response, WebSocket, WebSocketDisconnect
-from fastapi.exceptions import RequestValidationError
+from fastapi.exceptions import RequestValidationError, WebSocketRequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
@@ -38,10 +38,13 @@ from .runs_api import runs_router
 from .service import ConflictError, FieldError, NotFoundError, ServiceBusy, SimulationService, request_client
 from .security import AccessPolicy, install_security
 from .snapshot import Snapshot
+from .stream_codec import BinaryStreamEncoder, detail_summary
 
 logger = logging.getLogger("nfatc.api")
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 STREAM_MAX_HZ = 10.0
+STREAM_BINARY_ABOVE = 2000         # format=auto: JSON frames up to this many aircraft, binary above
+StreamFormat = Literal["json", "binary", "auto"]
 EVENT_SEQ_MAX = 2**53 - 1          # event numbers a client may name (exact in a JavaScript number)
 
 
@@ -80,6 +83,18 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
     async def invalid_request(_: Request, error: RequestValidationError) -> JSONResponse:
         return _error(422, validation_problems(list(error.errors())))
+
+    @app.exception_handler(WebSocketRequestValidationError)
+    async def invalid_websocket_request(websocket: WebSocket, error: WebSocketRequestValidationError) -> None:
+        """A bad query parameter of a websocket (``/api/stream?format=xml``): the handshake is denied
+        with the same 422 JSON as a REST request, or, when the server cannot send a denial response,
+        closed with 1008 (policy violation) and a reason naming the field (``format: ...``)."""
+        problems = validation_problems(list(error.errors()))
+        if "websocket.http.response" in websocket.scope.get("extensions", {}):
+            await websocket.send_denial_response(_error(422, problems))
+            return
+        reason = "; ".join(f"{p['field']}: {p['message']}" for p in problems)
+        await websocket.close(code=1008, reason=reason.encode("utf-8")[:120].decode("utf-8", errors="ignore"))
 
     @app.exception_handler(FieldError)
     async def invalid_value(_: Request, error: FieldError) -> JSONResponse:
@@ -121,7 +136,8 @@ def json_safe(value: Any) -> Any:
 
 # ---------------------------------------------------------------------------- stream
 class StreamEncoder:
-    """The compact websocket frame of a snapshot, encoded once per snapshot version."""
+    """The compact JSON websocket frame of a snapshot, encoded once per snapshot version (the binary
+    frame is :class:`server.stream_codec.BinaryStreamEncoder`)."""
 
     def __init__(self) -> None:
         self._version = -1
@@ -294,6 +310,7 @@ def _stream_route(app: FastAPI, service: SimulationService) -> None:
     """``/api/stream``: snapshot frames and, on request, the detail the console's table shows and
     the event log as it grows (see the route's docstring for the frames)."""
     encoder = StreamEncoder()
+    binary = BinaryStreamEncoder()
     detailed: dict[str, Any] = {"version": -1, "text": ""}
     event_frame_max = 1000        # events per frame; a full frame is followed at once by the next
     event_lag_max = 20_000        # events a client may fall behind before it skips ahead (and is told)
@@ -304,14 +321,10 @@ def _stream_route(app: FastAPI, service: SimulationService) -> None:
         """The snapshot frame plus Phi, time left, the LoS/arrival metrics, the counts and whether the
         run is complete: everything the console shows of one instant, from that one snapshot."""
         if snapshot.version != detailed["version"]:
-            flying = (snapshot.status == "active") & np.isin(snapshot.mode, ("normal", "emergency"))
-            metrics = snapshot.metrics
             extra = json.dumps({
                 "phi": json_safe(snapshot.phi.round(4).tolist()),
                 "time_left": json_safe(snapshot.time_left.round(1).tolist()),
-                "counts": snapshot.counts, "complete": not bool(flying.any()), "dt": snapshot.dt,
-                "metrics": json_safe({key: metrics.get(key) for key in (
-                    "los_controlled", "los_uncontrolled", "min_clearance", "arrivals", "still_flying")}),
+                **detail_summary(snapshot),
             }, allow_nan=False)
             detailed.update(version=snapshot.version, text=encoder.encode(snapshot)[:-1] + ", " + extra[1:])
         return detailed["text"]
@@ -333,11 +346,28 @@ def _stream_route(app: FastAPI, service: SimulationService) -> None:
 
     @app.websocket("/api/stream")
     async def stream(websocket: WebSocket, hz: float = STREAM_MAX_HZ, detail: bool = False,
-                     events: bool = False, since: int | None = None) -> None:
+                     events: bool = False, since: int | None = None,
+                     format: Annotated[StreamFormat, Query(description=(
+                         "snapshot frames as JSON text, as binary messages, or auto (the default): JSON up "
+                         f"to {STREAM_BINARY_ABOVE} aircraft, binary above"))] = "auto") -> None:
         """Compact snapshots of all aircraft, at most ``hz`` (<= 10) per second, only when changed.
 
+        A snapshot frame is ``{"type": "snapshot", "version", "step", "time", "running",
+        "scenario", "callsign": [...], "x", "y", "heading", "speed", "priority", "mode",
+        "status", "in_los"}`` (one list entry per aircraft, the same order in every list).
+        ``format``: ``json`` (every snapshot frame is that JSON text), ``binary`` (every snapshot
+        frame is one binary message: a 12-byte prefix ``NFAT``, format version, header length; a
+        JSON header with the scalars, the code tables of mode and status and the column layout;
+        then little-endian float32/int16/uint8 columns, 4-byte aligned; the callsigns only when
+        they differ from the last list this connection got, named by ``callsigns_id``; the full
+        layout and a reference decoder are in ``server/stream_codec.py``), or ``auto`` (the
+        default): JSON while the sector holds at most 2000 aircraft (``STREAM_BINARY_ABOVE``),
+        binary above, decided per frame, so an auto client must read both.  Any other value is
+        refused (422 naming ``format``, or a close with 1008 ``format: ...``).  Event frames are
+        always JSON text.
         ``detail=true``: each snapshot frame also has ``phi``, ``time_left``, ``counts``, ``metrics``
-        (LoS, minimum clearance, arrivals) and ``complete`` of the same instant.
+        (LoS, minimum clearance, arrivals) and ``complete`` of the same instant (binary: phi and
+        time_left as float32 columns, NaN for null; the rest in the header).
         ``events=true``: also ``{"type": "events", "events": [...], "next_since": n}`` frames with
         every new event (oldest first, up to 1000 a frame, as fast as they come), starting with the
         newest 200 of the current run (``"backlog": true``, ``"older"``: there are more, see
@@ -360,8 +390,16 @@ def _stream_route(app: FastAPI, service: SimulationService) -> None:
             frame["events"] = json_safe(frame["events"])
             return websocket.send_text(json.dumps(frame, allow_nan=False))
 
+        def send_snapshot(snapshot: Snapshot) -> Any:
+            nonlocal names_sent
+            if format == "binary" or (format == "auto" and snapshot.size > STREAM_BINARY_ABOVE):
+                message, names_sent = binary.encode(snapshot, detail=detail, known_callsigns=names_sent)
+                return websocket.send_bytes(message)
+            return websocket.send_text(encode_detailed(snapshot) if detail else encoder.encode(snapshot))
+
         watcher = asyncio.create_task(watch())
         sent = -1
+        names_sent: str | None = None      # callsigns_id of the last callsign list this connection got
         cursor: int | None = None
         try:
             if events:
@@ -374,7 +412,7 @@ def _stream_route(app: FastAPI, service: SimulationService) -> None:
             while not closed.is_set():
                 snapshot = service.snapshot()
                 if snapshot.version != sent:
-                    await websocket.send_text(encode_detailed(snapshot) if detail else encoder.encode(snapshot))
+                    await send_snapshot(snapshot)
                     sent = snapshot.version
                 behind = False
                 if cursor is not None:

@@ -341,6 +341,8 @@ def test_websocket_stream(client: TestClient) -> None:
         assert {"x", "y", "heading", "speed", "priority", "mode", "status", "time"} <= set(frame)
         client.post("/api/simulation/step", json={"count": 10})
         frame = socket.receive_json()
+        while frame["step"] < 10:               # a multi-step request publishes every step it takes
+            frame = socket.receive_json()
         assert frame["step"] == 10 and frame["x"][0] == pytest.approx(-11.9, abs=1e-3)
 
 

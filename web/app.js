@@ -1,8 +1,11 @@
 /* NF-ATC operator console (static, no build step).
  *
  * One picture at a time: the live view (status bar, traffic table, counts) is drawn from one
- * snapshot frame of the websocket /api/stream?detail=true&events=true (time, rows, counts, LoS,
- * arrivals and "complete" of the same instant), so its numbers always agree.  The same socket
+ * snapshot frame of the websocket /api/stream?detail=true&events=true&format=auto (time, rows,
+ * counts, LoS, arrivals and "complete" of the same instant), so its numbers always agree.  Snapshot
+ * frames are JSON text in small sectors and binary messages in big ones (layout in
+ * server/stream_codec.py); decodeBinaryFrame turns a binary one into the object a JSON one parses
+ * to, so the rest of the console never sees the difference.  The same socket
  * pushes every event as it is logged, so the events feed keeps up at any speed.  When the socket is
  * not open (a read-only console whose server requires the token for it, or the server is away) the
  * console polls /api/simulation + /api/aircraft together and /api/events?since= instead.
@@ -85,6 +88,7 @@ const state = {
   sim: null,                 // the last GET /api/simulation
   link: "connecting",        // connecting | stream | polling | offline
   socket: null,
+  streamFormat: "auto",      // format= of the stream: "json" once a binary frame could not be read
   renderQueued: false,
 };
 
@@ -565,12 +569,118 @@ function renderStatus() {
   $("m-arrivals").textContent = metrics.arrivals === undefined ? "–" : String(metrics.arrivals);
 }
 
+// ---- binary snapshot frames (format=auto above 2000 aircraft; layout in server/stream_codec.py)
+const FRAME_MAGIC = "NFAT";
+const FRAME_FORMAT_VERSION = 1;
+const FRAME_PREFIX_BYTES = 12;   // magic, format version (uint16), flags (uint16), header length (uint32)
+const LITTLE_ENDIAN_HOST = new Uint8Array(new Uint16Array([1]).buffer)[0] === 1;
+const FRAME_DTYPES = {           // numpy dtype of a column -> [typed array, bytes per element, DataView getter]
+  "<f4": [Float32Array, 4, "getFloat32"], "<i2": [Int16Array, 2, "getInt16"],
+  "|u1": [Uint8Array, 1, "getUint8"], "<u4": [Uint32Array, 4, "getUint32"],
+};
+const UTF8 = new TextDecoder("utf-8");
+
+function frameError(message, unsupported = false) {
+  const error = new Error(`binary frame: ${message}`);
+  error.unsupported = unsupported;       // a format this console cannot read (ask for JSON instead)
+  return error;
+}
+
+/** One column of a binary frame as a typed array: a view in place on a little-endian host. */
+function frameColumn(buffer, base, column) {
+  const type = FRAME_DTYPES[column.dtype];
+  if (!type) throw frameError(`column ${column.name} has dtype ${column.dtype}`, true);
+  const [Typed, size, getter] = type;
+  const start = base + column.offset;
+  if (start % size || start + column.length * size > buffer.byteLength) {
+    throw frameError(`column ${column.name} is misaligned or runs past the end`);
+  }
+  if (LITTLE_ENDIAN_HOST || size === 1) return new Typed(buffer, start, column.length);
+  const view = new DataView(buffer, start, column.length * size);
+  const out = new Typed(column.length);
+  for (let i = 0; i < out.length; i += 1) out[i] = view[getter](i * size, true);
+  return out;
+}
+
+/** Numbers rounded as the JSON frame rounds them; NaN -> null where the JSON frame says null. */
+function roundedList(values, digits) {
+  const scale = 10 ** digits;
+  const out = new Array(values.length);
+  for (let i = 0; i < values.length; i += 1) {
+    const v = values[i];
+    out[i] = Number.isFinite(v) ? Math.round(v * scale) / scale : null;
+  }
+  return out;
+}
+
+function namesOfCodes(codes, table) {
+  const out = new Array(codes.length);
+  for (let i = 0; i < codes.length; i += 1) out[i] = table[codes[i]];
+  return out;
+}
+
+/** A binary snapshot message (ArrayBuffer) as the object its JSON frame parses to.  `names` is this
+ * connection's callsign list, {id, list}: replaced when the message carries one, used when it only
+ * names it (callsigns_id).  Throws (frameError) when the message cannot be read. */
+function decodeBinaryFrame(buffer, names) {
+  if (buffer.byteLength < FRAME_PREFIX_BYTES) throw frameError("shorter than its prefix");
+  const view = new DataView(buffer);
+  const magic = String.fromCharCode(view.getUint8(0), view.getUint8(1), view.getUint8(2), view.getUint8(3));
+  if (magic !== FRAME_MAGIC) throw frameError(`magic ${JSON.stringify(magic)}`, true);
+  const formatVersion = view.getUint16(4, true);
+  if (formatVersion !== FRAME_FORMAT_VERSION) throw frameError(`format ${formatVersion}`, true);
+  const headerBytes = view.getUint32(8, true);
+  const base = FRAME_PREFIX_BYTES + headerBytes;
+  if (base > buffer.byteLength) throw frameError("header runs past the end");
+  const header = JSON.parse(UTF8.decode(new Uint8Array(buffer, FRAME_PREFIX_BYTES, headerBytes)));
+  const n = header.n;
+  const col = {};
+  for (const column of header.columns) col[column.name] = frameColumn(buffer, base, column);
+  for (const name of ["x", "y", "heading", "speed", "priority", "mode", "status", "in_los"]) {
+    if (!col[name] || col[name].length !== n) throw frameError(`no ${n}-element ${name} column`);
+  }
+  let callsign;
+  if (header.callsigns_included) {
+    const offsets = col.callsign_offsets;
+    const blob = col.callsign_blob;
+    if (!offsets || !blob || offsets.length !== n + 1 || offsets[n] !== blob.length) {
+      throw frameError("callsign offsets do not match the blob");
+    }
+    const text = UTF8.decode(blob);
+    callsign = new Array(n);
+    if (text.length === blob.length) {             // ASCII: byte offsets are character offsets
+      for (let i = 0; i < n; i += 1) callsign[i] = text.slice(offsets[i], offsets[i + 1]);
+    } else {
+      for (let i = 0; i < n; i += 1) callsign[i] = UTF8.decode(blob.subarray(offsets[i], offsets[i + 1]));
+    }
+    names.id = header.callsigns_id;
+    names.list = callsign;
+  } else if (names.id === header.callsigns_id && names.list.length === n) {
+    callsign = names.list;
+  } else {
+    throw frameError(`callsign list ${header.callsigns_id} is not this connection's`);
+  }
+  const frame = {
+    type: header.type, version: header.version, step: header.step, time: header.time,
+    running: header.running, scenario: header.scenario, callsign,
+    x: roundedList(col.x, 4), y: roundedList(col.y, 4),
+    heading: roundedList(col.heading, 1), speed: roundedList(col.speed, 1),
+    priority: Array.from(col.priority), mode: namesOfCodes(col.mode, header.codes.mode),
+    status: namesOfCodes(col.status, header.codes.status), in_los: Array.from(col.in_los, Boolean),
+  };
+  if (col.phi) frame.phi = roundedList(col.phi, 4);
+  if (col.time_left) frame.time_left = roundedList(col.time_left, 1);
+  for (const key of ["counts", "complete", "dt", "metrics"]) if (key in header) frame[key] = header[key];
+  return frame;
+}
+
 // ---- the stream
 function streamUrl() {
   const scheme = location.protocol === "https:" ? "wss" : "ws";
   const token = access.token ? `&token=${encodeURIComponent(access.token)}` : "";
   // no since=: a (re)connected stream starts with the present run's newest events (its backlog)
-  return `${scheme}://${location.host}/api/stream?hz=${STREAM_HZ}&detail=true&events=true${token}`;
+  return `${scheme}://${location.host}/api/stream?hz=${STREAM_HZ}&detail=true&events=true` +
+    `&format=${state.streamFormat}${token}`;
 }
 
 function openStream() {
@@ -587,6 +697,8 @@ function openStream() {
     return;
   }
   state.socket = socket;
+  socket.binaryType = "arraybuffer";
+  const names = { id: null, list: [] };      // the callsign list of this connection's binary frames
   let opened = false;
   socket.onopen = () => {
     opened = true;
@@ -595,7 +707,19 @@ function openStream() {
   };
   socket.onmessage = (message) => {
     let frame;
-    try { frame = JSON.parse(message.data); } catch (_) { return; }
+    if (typeof message.data === "string") {
+      try { frame = JSON.parse(message.data); } catch (_) { return; }
+    } else {
+      try {
+        frame = decodeBinaryFrame(message.data, names);
+      } catch (error) {
+        // out of step: a new connection starts with the callsigns; a format this console cannot read: JSON
+        console.warn(`stream: ${error.message}; reconnecting`);
+        if (error.unsupported) state.streamFormat = "json";
+        socket.close();
+        return;
+      }
+    }
     if (frame.type === "snapshot") {
       showFrame({ time: frame.time, step: frame.step, running: frame.running, rows: rowsOfFrame(frame),
                   counts: frame.counts, metrics: frame.metrics, complete: frame.complete });
