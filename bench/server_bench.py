@@ -1,13 +1,17 @@
 """Load benchmark of the live service (not a test).
 
-For each traffic size (1k and 10k aircraft, random entry/exit fixes, dt = 1 s, real time) it starts
-`nfatc serve` as a separate process on a free loopback port, lets it warm up, then drives a
-bounded open-loop load with httpx from worker threads: ``--rate`` requests/s for ``--duration``
-seconds, mixed 50 % GET /api/aircraft/{cs}, 25 % GET /api/simulation, 25 % PATCH priority.  It
-prints p50 / p99 / max latency per endpoint and the runner's achieved step rate against real time
-(from /api/simulation), next to the targets:
+For each traffic size (1k, 10k and 100k aircraft, random entry/exit fixes, dt = 1 s, real time) it
+starts `nfatc serve` as a separate process on a free loopback port (the scenario handed over as a
+JSON file), lets it warm up, then drives a bounded open-loop load with httpx from worker threads:
+``--rate`` requests/s for ``--duration`` seconds, mixed 50 % GET /api/aircraft/{cs}, 25 % GET
+/api/simulation, 25 % PATCH priority.  It prints p50 / p99 / max latency per endpoint and the
+runner's achieved step rate against real time (from /api/simulation), then what a viewer and a
+pager pay: the live stream's frame (``/api/stream``, JSON and binary: bytes per frame and the time
+between frames) and one page of ``GET /api/aircraft?limit=1000``, and the server's resident memory,
+next to the targets:
 
-    p99 < 50 ms per endpoint at 1k aircraft;   the runner keeps real time (RTF >= 0.95) at 10k.
+    p99 < 50 ms per endpoint at 1k aircraft;  PATCH p99 < 20 ms at 10k (a command never waits for
+    the step in progress);  the runner keeps real time (RTF >= 0.95) at 10k and 100k.
 
     python bench/server_bench.py [--quick] [--json OUT] [--sizes N ...] [--rate R] [--duration S]
 
@@ -41,8 +45,12 @@ from nav_core.scenario import Scenario, dump_scenario
 REPO = Path(__file__).resolve().parent.parent
 HOST = "127.0.0.1"
 TARGET_P99_MS_1K = 50.0
+TARGET_PATCH_P99_MS_10K = 20.0
 TARGET_RTF = 0.95
-STARTUP_TIMEOUT = 120.0
+STARTUP_TIMEOUT = 600.0          # 100k aircraft: generating, validating and building the world take a while
+JSON_STREAM_MAX = 10_000         # the JSON stream is measured up to this size (at 100k it is ~8 MB a frame)
+STREAM_FRAMES = 4
+MAX_AIRCRAFT = 200_000
 WARMUP_S = 3.0
 WORKERS = 16
 ENDPOINTS = ("GET /api/aircraft/{cs}", "GET /api/simulation", "PATCH /api/aircraft/{cs}")
@@ -78,7 +86,10 @@ class ServerProcess:
         self.log = open(log_path, "w", encoding="utf-8")
         self.process = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "serve", "--host", HOST, "--port", str(self.port),
-             "--viewer-port", "0", "--scenario", str(scenario_path), "--speed", "1"],
+             "--viewer-port", "0", "--scenario", str(scenario_path), "--speed", "1",
+             # its own run store (recording on, as in service), this scenario afresh, room for 100k
+             "--data-dir", str(scenario_path.parent / f"store_{scenario_path.stem}"), "--fresh",
+             "--max-aircraft", str(MAX_AIRCRAFT)],
             cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
     def wait_ready(self) -> None:
@@ -93,6 +104,16 @@ class ServerProcess:
                 pass
             time.sleep(0.25)
         raise RuntimeError("server did not come up")
+
+    def rss_mb(self) -> float:
+        """Resident memory of the server process (Linux /proc), MB; NaN where not available."""
+        try:
+            for line in Path(f"/proc/{self.process.pid}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+        except OSError:
+            pass
+        return math.nan
 
     def stop(self) -> float:
         started = time.monotonic()
@@ -173,9 +194,31 @@ def at_next_step(client: httpx.Client, timeout: float = 10.0) -> tuple[float, di
     return time.monotonic(), client.get("/api/simulation").json()
 
 
+def stream_frames(base: str, fmt: str, frames: int = STREAM_FRAMES, timeout: float = 30.0) -> dict[str, Any]:
+    """Bytes per snapshot frame and seconds between frames of ``/api/stream?format=fmt``."""
+    from websockets.sync.client import connect
+    sizes, arrivals = [], []
+    url = base.replace("http", "ws", 1) + f"/api/stream?format={fmt}"
+    with connect(url, open_timeout=timeout, max_size=None) as socket:
+        for _ in range(frames):
+            message = socket.recv(timeout=timeout)
+            arrivals.append(time.monotonic())
+            sizes.append(len(message))
+    gaps = np.diff(arrivals) if len(arrivals) > 1 else np.array([np.nan])
+    return {"format": fmt, "frames": frames, "kind": "bytes" if isinstance(message, bytes) else "text",
+            "bytes_per_frame": float(np.median(sizes)), "gap_s_median": float(np.median(gaps))}
+
+
+def page_of_aircraft(client: httpx.Client, limit: int = 1000) -> dict[str, Any]:
+    started = time.perf_counter()
+    response = client.get("/api/aircraft", params={"offset": 0, "limit": limit})
+    return {"limit": limit, "ms": 1e3 * (time.perf_counter() - started), "bytes": len(response.content),
+            "total": int(response.headers.get("x-total-count", -1)), "status": response.status_code}
+
+
 def bench_size(n: int, rate: float, duration: float, workdir: Path) -> dict[str, Any]:
     scenario = traffic(n)
-    path = workdir / f"bench_{n}.yaml"
+    path = workdir / f"bench_{n}.json"
     dump_scenario(scenario, path)
     callsigns = [a.callsign for a in scenario.aircraft]
     server = ServerProcess(path, workdir / f"server_{n}.log")
@@ -187,6 +230,11 @@ def bench_size(n: int, rate: float, duration: float, workdir: Path) -> dict[str,
             load = run_load(server.base, callsigns, rate, duration)
             reported = client.get("/api/simulation").json()      # the service's own view, under load
             wall_after, after = at_next_step(client)
+            streams = [stream_frames(server.base, "binary")]
+            if n <= JSON_STREAM_MAX:
+                streams.append(stream_frames(server.base, "json"))
+            page = page_of_aircraft(client)
+            rss = server.rss_mb()
     finally:
         stop_s = server.stop()
     span = wall_after - wall_before
@@ -205,6 +253,7 @@ def bench_size(n: int, rate: float, duration: float, workdir: Path) -> dict[str,
                    "us_per_agent_step": reported["step_cost"]["us_per_agent_step"],
                    "snapshot_ms": reported["step_cost"]["snapshot_ms"], "lagging": reported["lagging"],
                    "error": after["error"]},
+        "streams": streams, "page": page, "rss_mb": rss,
         "shutdown_s": stop_s,
     }
 
@@ -214,8 +263,10 @@ def print_table(results: list[dict[str, Any]]) -> None:
     print(f"{'aircraft':>8}  {'endpoint':<26} {'n':>5} {'err':>4} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}  target")
     for r in results:
         for name, e in r["endpoints"].items():
-            target = f"p99 < {TARGET_P99_MS_1K:g} ms" if r["aircraft"] <= 1000 else "-"
-            verdict = "" if target == "-" else ("  ok" if e["p99_ms"] < TARGET_P99_MS_1K and not e["errors"] else "  MISS")
+            limit = TARGET_P99_MS_1K if r["aircraft"] <= 1000 else \
+                TARGET_PATCH_P99_MS_10K if r["aircraft"] <= 10_000 and name.startswith("PATCH") else None
+            target = "-" if limit is None else f"p99 < {limit:g} ms"
+            verdict = "" if limit is None else ("  ok" if e["p99_ms"] < limit and not e["errors"] else "  MISS")
             print(f"{r['aircraft']:>8}  {name:<26} {e['count']:>5} {e['errors']:>4} {e['p50_ms']:>8.2f} "
                   f"{e['p99_ms']:>8.2f} {e['max_ms']:>8.2f}  {target}{verdict}")
     print()
@@ -229,6 +280,15 @@ def print_table(results: list[dict[str, Any]]) -> None:
               f"{reported:>7} {u['step_ms']:>8.2f} {u['us_per_agent_step']:>9.2f} {u['snapshot_ms']:>8.2f} "
               f"{str(u['lagging']):>7}  RTF >= {TARGET_RTF:g} (real time)  {verdict}")
     print()
+    print(f"{'aircraft':>8}  {'stream':<8} {'frame':<6} {'bytes/frame':>12} {'B/aircraft':>10} {'s between':>10}   "
+          f"{'page of':>7} {'ms':>7} {'bytes':>9}   {'RSS MB':>7}")
+    for r in results:
+        page = r["page"]
+        for k, st in enumerate(r["streams"]):
+            tail = (f"   {page['limit']:>7} {page['ms']:>7.1f} {page['bytes']:>9}   {r['rss_mb']:>7.0f}" if k == 0 else "")
+            print(f"{r['aircraft']:>8}  {st['format']:<8} {st['kind']:<6} {st['bytes_per_frame']:>12.0f} "
+                  f"{st['bytes_per_frame'] / r['aircraft']:>10.1f} {st['gap_s_median']:>10.2f}{tail}")
+    print()
     print("shutdown after SIGTERM: " + ", ".join(f"{r['aircraft']}: {r['shutdown_s']:.2f} s" for r in results))
 
 
@@ -238,9 +298,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", dest="json_out", default=None, help="write the results here")
     parser.add_argument("--rate", type=float, default=200.0, help="requests per second")
     parser.add_argument("--duration", type=float, default=None, help="seconds of load per size")
-    parser.add_argument("--sizes", type=int, nargs="+", default=None, help="traffic sizes (default 1000 10000)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=None, help="traffic sizes (default 1000 10000 100000)")
     args = parser.parse_args(argv)
-    sizes = args.sizes or ((1_000,) if args.quick else (1_000, 10_000))
+    sizes = args.sizes or ((1_000,) if args.quick else (1_000, 10_000, 100_000))
     duration = args.duration or (8.0 if args.quick else 20.0)
     results = []
     with tempfile.TemporaryDirectory(prefix="nfatc-bench-") as workdir:

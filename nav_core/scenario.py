@@ -315,9 +315,34 @@ def parse_scenario(data: Any, source: str | None = None) -> Scenario:
         raise ScenarioError(error.problems, source) from None
 
 
-def parse_scenario_text(text: str, source: str | None = None) -> Scenario:
+# libyaml's loader and dumper when PyYAML has them (~10x faster: a 100k-aircraft file loads in seconds,
+# not minutes); the pure-Python ones otherwise.  Same YAML, same results.
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_YAML_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
+def _refuse_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not JSON")
+
+
+def _json_mapping(text: str) -> dict[str, Any] | None:
+    """The mapping of a JSON document (the fast path for big generated files), or None: not JSON, or
+    not strictly JSON (NaN, Infinity), which the YAML parser then reads as YAML reads it."""
+    if not text.lstrip().startswith("{"):
+        return None
     try:
-        data = yaml.safe_load(text)        # JSON is YAML too
+        data = json.loads(text, parse_constant=_refuse_constant)
+    except ValueError:
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def parse_scenario_text(text: str, source: str | None = None) -> Scenario:
+    data = _json_mapping(text)
+    if data is not None:
+        return parse_scenario(data, source)
+    try:
+        data = yaml.load(text, Loader=_YAML_LOADER)        # JSON is YAML too
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "file"
@@ -350,7 +375,7 @@ def dump_scenario(scenario: Scenario, path: str | Path | None = None) -> str:
     """YAML (or JSON for a .json path) text of a scenario; written to path when given."""
     data = scenario.model_dump(mode="json", exclude_none=True)
     text = json.dumps(data, indent=2) if path is not None and str(path).endswith(".json") else \
-        yaml.safe_dump(data, sort_keys=False)
+        yaml.dump(data, Dumper=_YAML_DUMPER, sort_keys=False)
     if path is not None:
         Path(path).write_text(text, encoding="utf-8")
     return text

@@ -103,6 +103,20 @@ def test_round_trip_through_files(tmp_path, suffix):
     assert again == scenario
 
 
+@pytest.mark.parametrize("constant", ["NaN", "Infinity", "-Infinity"])
+def test_json_text_with_non_finite_constants_is_refused_naming_the_field(constant):
+    document = json.loads(json.dumps(BASE))
+    document["aircraft"][1]["x"] = "@@"
+    text = json.dumps(document).replace('"@@"', constant)    # not strict JSON: read as YAML reads it
+    with pytest.raises(ScenarioError) as caught:
+        parse_scenario_text(text)
+    assert "aircraft[1].x" in [p["field"] for p in caught.value.problems], caught.value.problems
+
+
+def test_json_and_yaml_text_give_the_same_scenario():
+    assert parse_scenario_text(json.dumps(BASE)) == parse_scenario_text(yaml.safe_dump(BASE)) == parse_scenario(BASE)
+
+
 @pytest.mark.parametrize("name", sorted(bundled_scenarios()))
 def test_bundled_files_are_valid(name):
     scenario = load_scenario(name)
