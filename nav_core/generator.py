@@ -235,9 +235,10 @@ def faulty_sector(n: int = 40, seed: int = 1, crossers: int | None = None, secto
     the centre, so its line crosses the sector.  Rejection keeps every start fair: at least 3 r
     (1.5 separation minima, the entry rule of ``random_sector``) from every aircraft and crosser, and
     no pair with a crosser predicted to come within 2 r within ``clear_time`` seconds when everyone
-    flies straight at the initial velocities (an encounter no controller could resolve)."""
+    flies straight at the initial velocities (an encounter no controller could resolve); the same
+    holds between the aircraft themselves (``random_sector``'s ``clear_seconds`` = ``clear_time``)."""
     base = random_sector(n, seed, sector_radius=sector_radius, sensing_range=sensing_range, radius=radius,
-                         priorities=priorities, on_arrival="exit", duration=duration)
+                         priorities=priorities, on_arrival="exit", duration=duration, clear_seconds=clear_time)
     rng = np.random.default_rng([seed, 0xFA])
     count = int(rng.integers(2, 5)) if crossers is None else int(crossers)
     position, velocity = _aircraft_state(base)
@@ -272,15 +273,16 @@ def faulty_sector(n: int = 40, seed: int = 1, crossers: int | None = None, secto
 def emergency_sector(n: int = 40, seed: int = 1, emergencies: int | None = None,
                      window: tuple[float, float] = (60.0, 600.0), sector_radius: float = 60.0,
                      sensing_range: float = 20.0, radius: float = 2.5, priorities: tuple[int, ...] = (1,),
-                     duration: float = 1500.0, name: str | None = None) -> Scenario:
+                     duration: float = 1500.0, name: str | None = None, clear_seconds: float = 60.0) -> Scenario:
     """``random_sector(n, seed)`` plus 1..3 (or ``emergencies``) scheduled emergencies: scenario
-    events {t, callsign, priority: 0, mode: emergency} at t uniform in ``window`` (s).
+    events {t, callsign, priority: 0, mode: emergency} at t uniform in ``window`` (s).  The start is
+    fair as in the other families: no pair predicted within 2 r within ``clear_seconds``.
 
     Each event picks, among the aircraft not yet picked, one whose straight flight to its exit fix
     takes at least t + 60 s, so it is still flying when its emergency starts (a random one, not the
     longest); the events are listed in time order."""
     base = random_sector(n, seed, sector_radius=sector_radius, sensing_range=sensing_range, radius=radius,
-                         priorities=priorities, on_arrival="exit", duration=duration)
+                         priorities=priorities, on_arrival="exit", duration=duration, clear_seconds=clear_seconds)
     rng = np.random.default_rng([seed, 0xE])
     count = int(rng.integers(1, 4)) if emergencies is None else int(emergencies)
     flight = np.array([math.hypot(a.target.x - a.x, a.target.y - a.y) / (a.speed / 3600.0) for a in base.aircraft])

@@ -881,7 +881,8 @@ class SimulationService:
             flies = new[1] in (Mode.NORMAL, Mode.EMERGENCY)
             if flies and desired is not None and desired <= 0:
                 raise FieldError("speed", f"must be > 0 for mode {new[1].name.lower()}")
-            # ---- validated: change the world
+            # ---- validated: change the world (nothing below raises, so no whole-world undo copy is
+            # taken for this command: at 100k aircraft that copy costs more than the rest of it)
             if new != old:
                 self._sim.set_class(callsign, new[0], new[1], source=source)
             if goal is not None:
@@ -889,7 +890,7 @@ class SimulationService:
             if desired is not None:
                 self._sim.set_desired_speed(callsign, max(desired, 1e-12), source=source)
             return self._first_step_with_change()
-        applies_at, snapshot = self._submit("patch_aircraft", apply, source,
+        applies_at, snapshot = self._submit("patch_aircraft", apply, source, undo=False,
                                             params={"callsign": callsign, **patch.model_dump(exclude_none=True)})
         return {"aircraft": self.aircraft_detail(callsign, snapshot), "applies_at_step": applies_at}
 
