@@ -77,23 +77,31 @@ class FlightFigures:
     at_bound_share: np.ndarray
 
 
-def flight_figures(sim: Simulation) -> FlightFigures:
-    """Progress, stretch, delay and share of steps at a bound of every row, vectorised."""
+def flight_figures(sim: Simulation, rows: np.ndarray | None = None) -> FlightFigures:
+    """Progress, stretch, delay and share of steps at a bound of every row (or of ``rows`` only, in
+    that order), vectorised."""
     w = sim.world
-    arrived = np.isfinite(w.arrival_time)
-    start_distance = np.hypot(w.target[:, 0] - w.start_position[:, 0], w.target[:, 1] - w.start_position[:, 1])
-    direct = start_distance - w.arrival_radius
+
+    def at(values: np.ndarray) -> np.ndarray:
+        return values if rows is None else values[rows]
+    target, start, position = at(w.target), at(w.start_position), at(w.position)
+    arrival_time, arrival_radius, desired_speed = at(w.arrival_time), at(w.arrival_radius), at(w.desired_speed)
+    arrival_distance, arrival_path_length = at(sim.arrival_distance), at(sim.arrival_path_length)
+    flown_time, controlled_steps = at(w.flown_time), at(w.controlled_steps)
+    arrived = np.isfinite(arrival_time)
+    start_distance = np.hypot(target[:, 0] - start[:, 0], target[:, 1] - start[:, 1])
+    direct = start_distance - arrival_radius
     direct = np.where(direct > 0.0, direct, np.nan)
-    now = np.hypot(w.position[:, 0] - w.target[:, 0], w.position[:, 1] - w.target[:, 1])
-    at_arrival = np.where(np.isnan(sim.arrival_distance), w.arrival_radius, sim.arrival_distance)
+    now = np.hypot(position[:, 0] - target[:, 0], position[:, 1] - target[:, 1])
+    at_arrival = np.where(np.isnan(arrival_distance), arrival_radius, arrival_distance)
     to_go = np.where(arrived, at_arrival, now)
-    flown = np.where(arrived & np.isfinite(sim.arrival_path_length), sim.arrival_path_length, w.path_length)
+    flown = np.where(arrived & np.isfinite(arrival_path_length), arrival_path_length, at(w.path_length))
     with np.errstate(invalid="ignore", divide="ignore"):
-        progress = np.where(w.flown_time > 0.0, (start_distance - to_go) / (w.flown_time * w.desired_speed), np.nan)
+        progress = np.where(flown_time > 0.0, (start_distance - to_go) / (flown_time * desired_speed), np.nan)
         stretch = np.where(arrived, flown / direct, np.nan)
-        delay = np.where(arrived, w.arrival_time - direct / w.desired_speed, np.nan)
-        at_bound = np.where(w.controlled_steps > 0, w.at_bound_steps / w.controlled_steps, np.nan)
-    return FlightFigures(controlled=w.mode == Mode.NORMAL, arrived=arrived, direct_length=direct,
+        delay = np.where(arrived, arrival_time - direct / desired_speed, np.nan)
+        at_bound = np.where(controlled_steps > 0, at(w.at_bound_steps) / controlled_steps, np.nan)
+    return FlightFigures(controlled=at(w.mode) == Mode.NORMAL, arrived=arrived, direct_length=direct,
                          distance_to_go=to_go, progress=progress, flown_to_arrival=flown, stretch=stretch,
                          delay=delay, at_bound_share=at_bound)
 

@@ -59,7 +59,7 @@ from .event_log import EVENT_CAPACITY, EventLog
 from .models import MAX_STEP_COUNT, AircraftPatch, SimulationPatch
 from .pacing import Pacer, RunnerStats, StepMeter  # noqa: F401
 from .run_store import RunRecorder, RunStore
-from .snapshot import Snapshot, build_snapshot
+from .snapshot import Snapshot, build_snapshot, patch_snapshot
 
 logger = logging.getLogger("nfatc.service")
 
@@ -171,6 +171,7 @@ class SimulationService:
         self._stepper: threading.Thread | None = None  # a caller doing a multi-step request step by step
         self._in_flight: _InFlight | None = None    # the runner's step being computed off the lock
         self._replaying = False                     # replaying journaled commands on an adopted fork
+        self._touched: list[int] | None = None      # world rows the command being applied changed (only those)
         self._checkpoint_due = False                # a command asked for a checkpoint (coalesced)
         self._checkpoint_wall = -math.inf           # monotonic time of the last checkpoint written
         self.max_aircraft = int(max_aircraft)
@@ -487,6 +488,7 @@ class SimulationService:
                     self._checkpoint_due = True
         finally:
             self._replaying = False
+            self._touched = None
             del work.events[kept:]
         if void:
             self._record(void)
@@ -595,7 +597,8 @@ class SimulationService:
             if self._sim is not sim or self._sim.world.time != sim_time:
                 self._pacer.anchor(self._sim.world.time)
                 self._meter.restart(self._sim.config.dt, self._speed)
-            command.snapshot = self._publish()
+            touched, self._touched = self._touched, None
+            command.snapshot = self._publish(touched if command.error is None else None)
             command.done.set()
 
     # ------------------------------------------------------------------ internals (lock held)
@@ -606,10 +609,20 @@ class SimulationService:
         self._units = Units(scenario.units)
         self._error = None
 
-    def _publish(self) -> Snapshot:
+    def _publish(self, changed: list[int] | None = None) -> Snapshot:
+        """A new snapshot of the live world (lock held).  ``changed``: the world rows a command changed
+        and nothing else did, so the last snapshot is patched at those rows instead of rebuilt
+        (``patch_snapshot``; at 100k aircraft ~5x cheaper)."""
         previous = self._snapshot if self._snapshot_of is self._sim else None
         self._snapshot_of = self._sim
         self._version += 1
+        if changed is not None and previous is not None:
+            patched = patch_snapshot(previous, self._sim, np.asarray(changed, dtype=np.int64), version=self._version,
+                                     running=self._running, sim_speed=self._speed, error=self._error,
+                                     units=self._units)
+            if patched is not None:
+                self._snapshot = patched
+                return patched
         self._snapshot = build_snapshot(self._sim, version=self._version, running=self._running,
                                         sim_speed=self._speed, scenario=self._scenario.name, units=self._units,
                                         error=self._error, previous=previous)
@@ -883,6 +896,7 @@ class SimulationService:
                 raise FieldError("speed", f"must be > 0 for mode {new[1].name.lower()}")
             # ---- validated: change the world (nothing below raises, so no whole-world undo copy is
             # taken for this command: at 100k aircraft that copy costs more than the rest of it)
+            self._touched = [index]             # this row only: the snapshot is patched, not rebuilt
             if new != old:
                 self._sim.set_class(callsign, new[0], new[1], source=source)
             if goal is not None:

@@ -14,7 +14,7 @@ units; times in seconds.
 from __future__ import annotations
 
 import time as wallclock
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
@@ -96,6 +96,7 @@ class Snapshot:
     error: str | None
     created: float
     index: RowIndex
+    figures: nav_metrics.FlightFigures | None = field(default=None, repr=False)   # of every world row
 
     @property
     def size(self) -> int:
@@ -156,6 +157,52 @@ def _counts(world_status: np.ndarray, priority: np.ndarray, mode_code: np.ndarra
     }
 
 
+# the per-row arrays of a snapshot, as _row_arrays computes them for any set of world rows
+ROW_FIELDS = ("position", "heading_rad", "heading", "speed", "desired_speed", "priority", "mode", "status",
+              "radius", "target", "phi", "limited_steps", "bound", "time_left", "distance_to_go",
+              "max_deviation", "path_length", "progress", "stretch")
+
+
+def _row_arrays(sim: Simulation, rows: np.ndarray, units: Units, figures: nav_metrics.FlightFigures,
+                everyone: bool = False) -> dict[str, np.ndarray]:
+    """Every ROW_FIELDS array of the world rows ``rows`` (``figures``: of those rows, in that order;
+    ``everyone``: rows is every row of the world, in order, so plain copies do)."""
+    world = sim.world
+
+    def pick(array: np.ndarray) -> np.ndarray:
+        """The rows, as a new array (a plain copy when every row is in it)."""
+        return array.copy() if everyone else array[rows]
+
+    mode_code = pick(world.mode).astype(np.int64)
+    priority = pick(world.priority).astype(np.int64)
+    is_controlled = controlled(world)[rows]
+    class_zero = priority == 0
+    still = (mode_code == Mode.OBSTACLE) | (mode_code == Mode.MOVING_OBSTACLE)
+    position = pick(world.position)
+    target = pick(world.target)
+    bound = pick(sim.bound)
+    bound = np.where(still, np.nan, bound)
+    elapsed = world.time - pick(world.spawn_time)
+    holding = pick(world.status) == Status.HOLDING
+    used = np.where(holding & np.isfinite(pick(world.arrival_time)), pick(world.arrival_time), elapsed)
+    heading_rad = pick(world.heading)
+    return {
+        "position": position, "heading_rad": heading_rad,
+        "heading": np.asarray(units.heading_out(heading_rad), dtype=float),
+        "speed": np.asarray(units.speed_out(pick(world.speed)), dtype=float),
+        "desired_speed": np.asarray(units.speed_out(pick(world.desired_speed)), dtype=float),
+        "priority": priority, "mode": MODE_NAME_TABLE[mode_code],
+        "status": STATUS_NAME_TABLE[pick(world.status).astype(np.int64)],
+        "radius": pick(world.radius), "target": target,
+        "phi": np.where(is_controlled, pick(world.phi), np.nan),
+        "limited_steps": pick(world.limited_steps).astype(np.int64),
+        "bound": bound, "time_left": np.where(class_zero, np.nan, bound - used),
+        "distance_to_go": np.hypot(position[:, 0] - target[:, 0], position[:, 1] - target[:, 1]),
+        "max_deviation": pick(world.max_deviation), "path_length": pick(world.path_length),
+        "progress": figures.progress.copy(), "stretch": figures.stretch.copy(),
+    }
+
+
 def build_snapshot(sim: Simulation, *, version: int, running: bool, sim_speed: float | None, scenario: str,
                    units: Units, error: str | None, previous: Snapshot | None = None) -> Snapshot:
     """Copy the rows in the world out of ``sim`` into a new read-only Snapshot.
@@ -173,25 +220,6 @@ def build_snapshot(sim: Simulation, *, version: int, running: bool, sim_speed: f
     row_of = np.full(world.size, -1, dtype=np.int64)
     row_of[rows] = np.arange(rows.size)
 
-    def pick(array: np.ndarray) -> np.ndarray:
-        """The rows in the world, as a new array (a plain copy when every row is in it)."""
-        return array.copy() if everyone else array[rows]
-
-    mode_code = pick(world.mode).astype(np.int64)
-    priority = pick(world.priority).astype(np.int64)
-    is_controlled = controlled(world)[rows]
-    class_zero = priority == 0
-    still = (mode_code == Mode.OBSTACLE) | (mode_code == Mode.MOVING_OBSTACLE)
-    position = pick(world.position)
-    target = pick(world.target)
-    bound = pick(sim.bound)
-    bound = np.where(still, np.nan, bound)
-    elapsed = world.time - pick(world.spawn_time)
-    holding = pick(world.status) == Status.HOLDING
-    used = np.where(holding & np.isfinite(pick(world.arrival_time)), pick(world.arrival_time), elapsed)
-    time_left = np.where(class_zero, np.nan, bound - used)
-    phi = np.where(is_controlled, pick(world.phi), np.nan)
-
     in_los = np.zeros(rows.size, dtype=bool)
     if sim.los_pairs:
         pair_rows = row_of[np.array(sorted(sim.los_pairs), dtype=np.int64).ravel()]
@@ -207,40 +235,68 @@ def build_snapshot(sim: Simulation, *, version: int, running: bool, sim_speed: f
     else:
         threat_owner = threat_other = np.zeros(0, dtype=np.int64)
 
-    heading_rad = pick(world.heading)
     figures = nav_metrics.flight_figures(sim)
+    in_world_figures = figures if everyone else nav_metrics.flight_figures(sim, rows)
+    arrays = {name: _frozen(value) for name, value in
+              _row_arrays(sim, rows, units, in_world_figures, everyone).items()}
     return Snapshot(
         version=version, step=int(world.step_index), time=float(world.time), running=running,
         sim_speed=sim_speed, dt=float(sim.config.dt), units=units.system, scenario=scenario,
         sector_radius=float(params.workspace_radius), sensing_radius=float(params.sensing_radius),
         length_unit=units.length_name, speed_unit=units.speed_name,
         callsign=index.callsign,
-        position=_frozen(position),
-        heading_rad=_frozen(heading_rad),
-        heading=_frozen(np.asarray(units.heading_out(heading_rad), dtype=float)),
-        speed=_frozen(np.asarray(units.speed_out(pick(world.speed)), dtype=float)),
-        desired_speed=_frozen(np.asarray(units.speed_out(pick(world.desired_speed)), dtype=float)),
-        priority=_frozen(priority),
-        mode=_frozen(MODE_NAME_TABLE[mode_code]),
-        status=_frozen(STATUS_NAME_TABLE[pick(world.status).astype(np.int64)]),
-        radius=_frozen(pick(world.radius)),
-        target=_frozen(target),
-        phi=_frozen(phi),
         in_los=_frozen(in_los),
-        limited_steps=_frozen(pick(world.limited_steps).astype(np.int64)),
-        bound=_frozen(bound),
-        time_left=_frozen(time_left),
-        distance_to_go=_frozen(np.hypot(position[:, 0] - target[:, 0], position[:, 1] - target[:, 1])),
-        max_deviation=_frozen(pick(world.max_deviation)),
-        path_length=_frozen(pick(world.path_length)),
-        progress=_frozen(pick(figures.progress)),
-        stretch=_frozen(pick(figures.stretch)),
         threat_owner=_frozen(np.ascontiguousarray(threat_owner, dtype=np.int64)),
         threat_other=_frozen(np.ascontiguousarray(threat_other, dtype=np.int64)),
         metrics=run_metrics(sim, units, figures),
-        counts=_counts(world.status, priority, mode_code),
+        counts=_counts(world.status, arrays["priority"], world.mode[rows].astype(np.int64)),
         params=params,
         error=error,
         created=wallclock.monotonic(),
         index=index,
+        figures=figures,
+        **arrays,
     )
+
+
+def patch_snapshot(previous: Snapshot, sim: Simulation, changed: np.ndarray, *, version: int, running: bool,
+                   sim_speed: float | None, error: str | None, units: Units) -> Snapshot | None:
+    """``previous`` with the world rows ``changed`` (an operator's change to those aircraft, nothing
+    else) read again: what ``build_snapshot`` would give, for a fraction of its cost at large N.
+
+    Every per-row array whose values at those rows did not change is shared with ``previous`` (they
+    are read-only); the others are copied and updated; the counts and run metrics are recomputed.
+    None when it does not apply (another step, other rows in the world, no figures to patch): then
+    build the snapshot afresh."""
+    world = sim.world
+    if previous.figures is None or previous.step != int(world.step_index) or previous.time != float(world.time):
+        return None
+    rows = previous.index.world_rows
+    changed = np.unique(np.asarray(changed, dtype=np.int64))
+    if previous.figures.arrived.size != world.size or rows.size != int(np.count_nonzero(in_world(world))) \
+            or not np.all(in_world(world)[rows]):
+        return None
+    positions = np.searchsorted(rows, changed)
+    if np.any(positions >= rows.size) or np.any(rows[np.minimum(positions, rows.size - 1)] != changed):
+        return None                         # a changed row is not in the world
+    fresh = nav_metrics.flight_figures(sim, changed)
+    figures = replace(previous.figures, **{name: _updated(getattr(previous.figures, name), changed, value)
+                                           for name, value in vars(fresh).items()})
+    arrays = {name: _updated(getattr(previous, name), positions, value)
+              for name, value in _row_arrays(sim, changed, units, fresh).items()}
+    return replace(previous, version=version, running=running, sim_speed=sim_speed, error=error,
+                   metrics=run_metrics(sim, units, figures),
+                   counts=_counts(world.status, arrays["priority"], world.mode[rows].astype(np.int64)),
+                   created=wallclock.monotonic(), figures=figures, **arrays)
+
+
+def _updated(array: np.ndarray, at: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``array`` itself when ``array[at]`` already holds ``values``, else a read-only copy that does."""
+    current = array[at]
+    same = np.array_equal(current, values, equal_nan=True) if current.dtype.kind in "fc" else \
+        np.array_equal(current, values)
+    if same:
+        return array
+    copy = array.copy()
+    copy[at] = values
+    return _frozen(copy)
