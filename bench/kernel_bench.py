@@ -1,6 +1,6 @@
 """numpy vs numba (nav_core.compiled) on the two hot kernels, per call and per pair.
 
-    python bench/kernel_bench.py [--quick] [--no-compile-time]
+    python bench/kernel_bench.py [--quick] [--no-compile-time] [--no-threads]
 
 Kernels:
   field        field_kernel_xy: Phi_i, grad_i (and per pair the weight of dPhi_i/dq_j)
@@ -12,9 +12,11 @@ Kernels:
 
 at 1e3, 1e4, 1e5 and 1e6 pairs (about 8 pairs per owner row; the filter has 4 pairs per row and
 K = 16 candidates, 1e6 pairs at K = 2, the first pass's shape; violations 4 pairs per row, every row
-with one at least, K = 36 candidates, the full search's shape, up to 1e5 pairs).  Then the first-call
-compile time (a fresh numba cache directory) and the load time from that cache, each in a fresh
-subprocess.
+with one at least, K = 36 candidates, the full search's shape, up to 1e5 pairs).  Then the compiled
+kernels on one thread against their parallel variants (NFATC_THREADS = all the threads numba may use;
+the same values bit for bit), and the first-call compile time (a fresh numba cache directory) and the
+load time from that cache, each in a fresh subprocess, for the serial kernels and for the parallel
+variants.
 Every loop is bounded (at most REPEATS calls or TARGET_TIME s per case); the whole run takes about a
 minute on one core.
 """
@@ -199,50 +201,99 @@ def row(kernel: str, P: int, t_np: float, t_nb: float, note: str = "") -> str:
 COMPILE_SCRIPT = """
 import sys, time
 sys.path.insert(0, {root!r})
+par = {parallel!r}                              # True: the parallel variants (NFATC_THREADS > 1)
 t0 = time.perf_counter()
 import numpy as np
 from nav_core import NFParams, compiled
 t1 = time.perf_counter()
-compiled.ensure_compiled()                      # imports numba, wraps the kernels in njit
+compiled.ensure_compiled(parallel=par)          # imports numba, wraps the kernels in njit
 t2 = time.perf_counter()
 p = NFParams(workspace_radius=20.0, sensing_radius=3.0)
 x = np.array([0.0, 1.0]); o = np.array([0, 1]); s = np.zeros(2, dtype=np.int64)
-f = compiled.field_forward(x, x, x, x, np.full(2, 0.3), o, s, x - 0.5, x + 0.5, np.full(2, 0.6), p)
-compiled.other_rate(f, x, x)
-compiled.field_rate(f, p, x, x, x, x)
+f = compiled.field_forward(x, x, x, x, np.full(2, 0.3), o, s, x - 0.5, x + 0.5, np.full(2, 0.6), p, parallel=par)
+compiled.other_rate(f, x, x, parallel=par)
+compiled.field_rate(f, p, x, x, x, x, parallel=par)
 t3 = time.perf_counter()
 own = (np.ones((2, 1)), np.ones((2, 1)), np.ones((2, 1)), (np.ones((2, 1)), np.ones((2, 1))),
        (np.ones((2, 1)), np.ones((2, 1))), np.ones((2, 1)), np.ones((2, 1)))
-compiled.nearest_approach(own, o, x, x, x, x, x, o > 0, (x, x), (x, x, x))
-compiled.nearest_approach(own, o, x, x, x, x, x)
+compiled.nearest_approach(own, o, x, x, x, x, x, o > 0, (x, x), (x, x, x), parallel=par)
+compiled.nearest_approach(own, o, x, x, x, x, x, parallel=par)
 starts = np.array([0, 1])
-compiled.reduce_violations(own, o, starts, x, x, x, x, x + 1, x + 1, x + 1, o > 0, o > 0, (x, x), (x, x, x))
+compiled.reduce_violations(own, o, starts, x, x, x, x, x + 1, x + 1, x + 1, o > 0, o > 0, (x, x), (x, x, x),
+                           parallel=par)
 t4 = time.perf_counter()
 print(t1 - t0, t2 - t1, t3 - t2, t4 - t3)
 """
 
 
-def compile_times() -> list[tuple[float, ...]]:
-    """(import nav_core, import numba, field kernels' first call, filter kernel's first call) in a fresh
-    process: with an empty numba cache (compiles), then again with that cache (loads)."""
+def compile_times(threads: int) -> list[tuple[str, tuple[float, ...]]]:
+    """(import nav_core, import numba, field kernels' first call, filter kernels' first call) in a fresh
+    process each, one fresh numba cache directory for all: the serial kernels with the cache empty
+    (compiles), then loaded from it; then (threads > 1) the parallel variants compiled (their serial
+    per-block helpers are in the cache by then), then loaded."""
+    runs = [("serial, empty cache (compile)", False), ("serial, cached (load)", False)]
+    if threads > 1:
+        runs += [(f"parallel x{threads}, compile", True), (f"parallel x{threads}, cached (load)", True)]
     out = []
     with tempfile.TemporaryDirectory(prefix="nfatc-numba-cache-") as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache, NFATC_KERNEL="numba")
-        for _ in range(2):
-            done = subprocess.run([sys.executable, "-c", COMPILE_SCRIPT.format(root=str(ROOT))], env=env,
-                                  capture_output=True, text=True, timeout=300, check=True)
-            out.append(tuple(float(v) for v in done.stdout.split()))
+        for label, parallel in runs:
+            env = dict(os.environ, NUMBA_CACHE_DIR=cache, NFATC_KERNEL="numba",
+                       NFATC_THREADS=str(threads if parallel else 1))
+            done = subprocess.run([sys.executable, "-c", COMPILE_SCRIPT.format(root=str(ROOT), parallel=parallel)],
+                                  env=env, capture_output=True, text=True, timeout=600, check=True)
+            out.append((label, tuple(float(v) for v in done.stdout.split())))
     return out
+
+
+def thread_rows(sizes: list[int], threads: int) -> None:
+    """The compiled kernels on one thread against their parallel variants on ``threads`` threads (the
+    same calls, parallel=False / True; the values are the same bit for bit)."""
+    print(f"\nparallel variants: {threads} threads (NFATC_THREADS={threads}) against one, best of up to {REPEATS} "
+          f"calls; load average {os.getloadavg()[0]:.2f}")
+    print(f"{'kernel':<12} {'pairs':>9} {'1 thr ms':>11} {f'{threads} thr ms':>11} {'speed-up':>9}")
+    saved = os.environ.get(compiled.THREADS_ENV)
+    os.environ[compiled.THREADS_ENV] = str(threads)
+    try:
+        for P in sizes:
+            args, params, (counts, dist2, (vx, vy, vjx, vjy, dvx, dvy)) = field_case(P)
+
+            def field_rate(parallel):
+                def call():
+                    f = compiled.field_forward(*args[:7], *args[8:], params, dist2=dist2, parallel=parallel)
+                    compiled.other_rate(f, vjx, vjy, parallel=parallel)
+                    return compiled.field_rate(f, params, vx, vy, dvx, dvy, parallel=parallel)
+                return call
+
+            K = CANDIDATES if P < 1_000_000 else 2
+            filt = filter_case(P, K)
+            cases = [("field+rate", field_rate(False), field_rate(True), ""),
+                     ("filter", lambda: compiled.nearest_approach(*filt, parallel=False),
+                      lambda: compiled.nearest_approach(*filt, parallel=True), f"K={K}")]
+            if P in VIOLATION_SIZES:
+                viol = violations_case(P, SEARCH_CANDIDATES)
+                cases.append(("violations", lambda: compiled.reduce_violations(*viol, parallel=False),
+                              lambda: compiled.reduce_violations(*viol, parallel=True), f"K={SEARCH_CANDIDATES}"))
+            for name, one, many, note in cases:
+                t1, tn = timed(one), timed(many)
+                print(f"{name:<12} {P:>9,d} {t1 * 1e3:>11.3f} {tn * 1e3:>11.3f} {t1 / tn:>8.2f}x  {note}", flush=True)
+    finally:
+        if saved is None:
+            os.environ.pop(compiled.THREADS_ENV, None)
+        else:
+            os.environ[compiled.THREADS_ENV] = saved
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="only 1e3 and 1e4 pairs")
     parser.add_argument("--no-compile-time", action="store_true", help="skip the compile/cache subprocesses")
+    parser.add_argument("--no-threads", action="store_true", help="skip the parallel variants (NFATC_THREADS)")
     args = parser.parse_args()
     if not compiled.AVAILABLE:
         sys.exit("numba is not installed: nothing to compare")
-    compiled.ensure_compiled()
+    import numba
+    threads = 1 if args.no_threads else int(numba.config.NUMBA_NUM_THREADS)
+    compiled.ensure_compiled(parallel=threads > 1)
     sizes = [1_000, 10_000] if args.quick else [1_000, 10_000, 100_000, 1_000_000]
     print(f"numpy {np.__version__}, numba {__import__('numba').__version__}; best of up to {REPEATS} calls "
           f"(<= {TARGET_TIME:.0f} s per case)")
@@ -265,10 +316,14 @@ def main() -> None:
             print(row("violations", P, t_np, t_nb, f"K={K}; compiled geometry + numpy reduction {t_mixed * 1e3:.3f} ms "
                                                    f"({t_mixed / t_nb:.1f}x the fused)"))
         sys.stdout.flush()
+    if threads > 1:
+        thread_rows(sizes, threads)
+    elif not args.no_threads:
+        print("\nparallel variants: numba may use one thread here (NUMBA_NUM_THREADS=1), nothing to compare")
     if not args.no_compile_time:
-        for label, (imp, numba_t, field_t, filter_t) in zip(("empty cache (compile)", "cached (load)"),
-                                                             compile_times()):
-            print(f"first call, {label:<21}: field+rate {field_t:6.2f} s, filter + violations {filter_t:6.2f} s, "
+        print()
+        for label, (imp, numba_t, field_t, filter_t) in compile_times(threads):
+            print(f"first call, {label:<30}: field+rate {field_t:6.2f} s, filter + violations {filter_t:6.2f} s, "
                   f"total {field_t + filter_t:6.2f} s  (fresh process; import nav_core {imp:.2f} s, "
                   f"import numba {numba_t:.2f} s)")
 

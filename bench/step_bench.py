@@ -3,7 +3,10 @@
 One step = neighbour search (cKDTree + Verlet skin cache) + field + control law (the envelope law,
 the aircraft profile's default: field on predicted geometry and the conflict filter) + integration
 + event detection, i.e. ``Simulation.step()``.  A second table times the same worlds with the
-paper's law (``law: paper``) next to the envelope law and prints the ratio.
+paper's law (``law: paper``) next to the envelope law and prints the ratio; a third the numpy
+reference against the compiled kernels (NFATC_KERNEL); a fourth the compiled kernels on one thread
+against their parallel variants on every core numba may use (NFATC_THREADS), both laws, with the
+speed-up 1 -> N threads.
 
 Worlds are built at constant density (about ``--neighbours`` others within R_s on average), so the
 work per agent should stay constant and the per-step time should grow linearly with N.  Next to the
@@ -12,7 +15,8 @@ O(N^2), recomputed every step) is timed at small N.
 
     python bench/step_bench.py [--quick] [--json OUT]
 
---quick stops at N = 10k.  Runs single-threaded (the targets are "on one core").
+--quick stops at N = 10k.  Runs single-threaded (the targets are "on one core"), except the
+thread-scaling section (--no-thread-scaling skips it, --thread-scaling-only runs just it).
 Targets: <= 2 us per agent-step at N = 10k; t(100k) / t(10k) <= 12 (near-linear scaling).
 
 World (seeded): N aircraft (profile AIRCRAFT, class 1, r = 0.5, u_d = 1) in a disc of radius
@@ -295,17 +299,24 @@ HEADER = (f"{'n':>7}  {'us/ag-step':>10}  {'(mean)':>10}  {'(cpu)':>8}  {'step_m
           f"{'steps':>5}  {'builds':>6}  {'limit':>6}  {'LoS':>5}")
 
 
-def with_kernel(name: str, run: Callable[[], dict]) -> dict:
-    """Run ``run()`` with NFATC_KERNEL=name (read by nav_core on every call), then restore it."""
-    saved = os.environ.get(compiled.KERNEL_ENV)
-    os.environ[compiled.KERNEL_ENV] = name
+def with_env(values: dict[str, str], run: Callable[[], dict]) -> dict:
+    """Run ``run()`` with these environment variables set (nav_core reads NFATC_KERNEL and
+    NFATC_THREADS on every call), then restore them."""
+    saved = {name: os.environ.get(name) for name in values}
+    os.environ.update(values)
     try:
         return run()
     finally:
-        if saved is None:
-            os.environ.pop(compiled.KERNEL_ENV, None)
-        else:
-            os.environ[compiled.KERNEL_ENV] = saved
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+def with_kernel(name: str, run: Callable[[], dict]) -> dict:
+    """Run ``run()`` with NFATC_KERNEL=name (and one thread), then restore them."""
+    return with_env({compiled.KERNEL_ENV: name, compiled.THREADS_ENV: "1"}, run)
 
 
 def compare_kernels(ns: list[int], scenario: Callable[[int], Scenario], scenarios: dict) -> list[dict]:
@@ -344,6 +355,68 @@ def compare_kernels(ns: list[int], scenario: Callable[[int], Scenario], scenario
     return out
 
 
+def compare_threads(ns: list[int], scenario: Callable[[int], Scenario], scenarios: dict) -> list[dict]:
+    """The compiled kernels on one thread (NFATC_THREADS=1, the serial kernels) against their parallel
+    variants on every thread numba may use (NFATC_THREADS=N), both laws, same worlds, side by side in
+    one process.  Only the kernels run in parallel: the neighbour search, the control law's numpy
+    parts and the integration stay on one thread, so the step's speed-up is below the kernels'.  And
+    the engine evaluates the law in blocks of engine.BLOCK_ROWS rows, fewer than the field's
+    compiled.PARALLEL_MIN_ROWS: inside a step the field stays on the serial kernels (the paper's law
+    gains nothing by design), the envelope law's filter runs in parallel."""
+    from nav_core import engine
+    if not compiled.AVAILABLE:
+        print("\nthread scaling: numba is not installed, nothing to compare")
+        return []
+    import numba
+
+    threads = int(numba.config.NUMBA_NUM_THREADS)
+    if threads < 2:
+        print(f"\nthread scaling: numba may use one thread here (NUMBA_NUM_THREADS=1, {os.cpu_count()} cores), "
+              "nothing to compare")
+        return []
+    serial = {compiled.KERNEL_ENV: "numba", compiled.THREADS_ENV: "1"}
+    parallel = {compiled.KERNEL_ENV: "numba", compiled.THREADS_ENV: str(threads)}
+
+    def first_steps() -> dict:
+        began = time.perf_counter()
+        for law in ("paper", "envelope"):
+            small = scenario(min(max(ns), 10_000))    # big enough for the parallel drivers to run
+            Simulation(small.world.copy(), small.config.replace(guard=GuardParams(law=law))).step()
+        return {"s": time.perf_counter() - began}
+
+    compile_s = with_env(parallel, first_steps)["s"]
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    print(f"\nthread scaling: the compiled kernels on 1 thread vs {threads} threads (NFATC_THREADS; "
+          f"{os.cpu_count()} cores, numba threading layer {numba.threading_layer()}), same worlds; first parallel "
+          f"steps (compile, or load from the cache) {compile_s:.2f} s; load average {load[0]:.2f}")
+    print(f"{'N':>8}  {'law':>8}  {'1 thr us':>9}  {'(cpu)':>7}  {f'{threads} thr us':>9}  {'(cpu)':>7}  "
+          f"{f'1->{threads} speed-up':>16}  {'cpu ratio':>9}  {'load':>5}")
+    out = []
+    for n in ns:
+        world = scenario(n)
+        for law in ("paper", "envelope"):
+            case = Scenario(world.world, world.config.replace(guard=GuardParams(law=law)), world.workspace_radius)
+            one = with_env(serial, lambda: measure(case, None, **plan(n)))
+            many = with_env(parallel, lambda: measure(case, None, **plan(n)))
+            row = {"n": n, "law": law, "threads": threads, "one": one, "many": many,
+                   "speedup": one["us_per_agent_step"] / many["us_per_agent_step"],
+                   "cpu_ratio": many["cpu_us_per_agent_step"] / one["cpu_us_per_agent_step"],
+                   "load_average": os.getloadavg()[0] if hasattr(os, "getloadavg") else None}
+            out.append(row)
+            print(f"{n:>8}  {law:>8}  {one['us_per_agent_step']:>9.2f}  {one['cpu_us_per_agent_step']:>7.2f}  "
+                  f"{many['us_per_agent_step']:>9.2f}  {many['cpu_us_per_agent_step']:>7.2f}  {row['speedup']:>16.2f}  "
+                  f"{row['cpu_ratio']:>9.2f}  {row['load_average'] or float('nan'):>5.2f}", flush=True)
+        if n not in (1_000, 10_000):
+            scenarios.pop(n, None)
+    print(f"  the engine evaluates the law {engine.BLOCK_ROWS} rows at a time and the field's parallel drivers "
+          f"start at {compiled.PARALLEL_MIN_ROWS} rows:\n  in a step only the envelope law's filter runs on the "
+          "threads (the paper's law: ~1 by design)")
+    print("  (cpu) = process CPU time over all threads / N: its ratio shows what the threads add in total;\n"
+          "  load = 1-min load average after the row: above ~1 on these cores other work holds the core the second\n"
+          "  thread needs (expect ~1x, or below: each parallel region then waits for it to be scheduled)")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="stop at N = 10k")
@@ -354,7 +427,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-law-comparison", action="store_true", help="skip envelope law vs paper's law")
     parser.add_argument("--no-kernel-comparison", action="store_true",
                         help="skip the numpy reference against the compiled (numba) kernels")
+    parser.add_argument("--no-thread-scaling", action="store_true",
+                        help="skip the compiled kernels on 1 thread against all cores (NFATC_THREADS)")
+    parser.add_argument("--thread-scaling-only", action="store_true",
+                        help="run only the thread-scaling section")
     args = parser.parse_args(argv)
+    if args.thread_scaling_only:
+        args.no_naive = args.no_law_comparison = args.no_kernel_comparison = True
 
     ns = QUICK_NS if args.quick else FULL_NS
     began = time.perf_counter()
@@ -378,15 +457,16 @@ def main(argv: list[str] | None = None) -> int:
             check_separation(scenarios[n].world.position, 2.0 * RADIUS + MARGIN)
         return scenarios[n]
 
-    print("\ncKDTree + Verlet cache (nav_core as is)")
-    print(HEADER)
     rows = []
-    for n in ns:
-        row = measure(scenario(n), None, **plan(n))
-        rows.append(row)
-        print(fmt_row(row), flush=True)
-        if n != 10_000 and n != 1_000:
-            scenarios.pop(n, None)   # keep memory low; 1k and 10k are reused below
+    if not args.thread_scaling_only:
+        print("\ncKDTree + Verlet cache (nav_core as is)")
+        print(HEADER)
+        for n in ns:
+            row = measure(scenario(n), None, **plan(n))
+            rows.append(row)
+            print(fmt_row(row), flush=True)
+            if n != 10_000 and n != 1_000:
+                scenarios.pop(n, None)   # keep memory low; 1k and 10k are reused below
 
     naive_rows = []
     agreement = None
@@ -428,6 +508,10 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_kernel_comparison:
         kernel_rows = compare_kernels([n for n in LAW_NS if not args.quick or n <= 10_000], scenario, scenarios)
 
+    thread_rows = []
+    if not args.no_thread_scaling:
+        thread_rows = compare_threads([n for n in LAW_NS if not args.quick or n <= 10_000], scenario, scenarios)
+
     by_n = {row["n"]: row for row in rows}
     both = 100_000 in by_n and 10_000 in by_n
     ratio = by_n[100_000]["step_ms"] / by_n[10_000]["step_ms"] if both else None
@@ -452,10 +536,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  (same ratio from the mean step times, rebuild steps included: {ratio_mean:.2f}; "
               f"from the median CPU times: {ratio_cpu:.2f})")
     else:
-        print("  t(100k)/t(10k): not measured (--quick)")
+        print("  t(100k)/t(10k): not measured (--quick or --thread-scaling-only)")
     for row in law_rows:
         print(f"  envelope law / paper's law at N={row['n']}: {row['ratio']:.2f} (cpu {row['ratio_cpu']:.2f}; "
               f"issue 7 target <= 1.5: {'met' if row['ratio'] <= 1.5 else 'NOT met'})")
+    for row in thread_rows:
+        print(f"  {row['law']} law at N={row['n']}: {row['threads']} threads {row['speedup']:.2f}x one thread's "
+              f"speed ({row['many']['us_per_agent_step']:.2f} vs {row['one']['us_per_agent_step']:.2f} "
+              "us per agent-step)")
     if any(row["arrivals"] for row in rows + naive_rows):
         print("  warning: some aircraft arrived during the timed window")
     elapsed = time.perf_counter() - began
@@ -465,6 +553,7 @@ def main(argv: list[str] | None = None) -> int:
         result = {"rows": rows, "naive_rows": naive_rows, "law_rows": law_rows, "ratio_100k_10k": ratio,
                   "ratio_100k_10k_mean": ratio_mean, "ratio_100k_10k_cpu": ratio_cpu, "targets": targets,
                   "naive_agreement_max_position_diff": agreement, "kernel_rows": kernel_rows,
+                  "thread_rows": thread_rows,
                   "settings": {"radius": RADIUS, "sensing_radius": SENSING_RADIUS, "desired_speed": DESIRED_SPEED,
                                "dt": DT, "arrival_radius": ARRIVAL_RADIUS, "neighbours": args.neighbours,
                                "mixed_priority": args.mixed_priority, "quick": args.quick, "seed": SEED,

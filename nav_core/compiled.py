@@ -2,7 +2,10 @@
 
 Owns:
   * the kernel selection, :func:`kernel_name`: ``NFATC_KERNEL=numpy|numba`` (unset: numba when it can
-    be imported, numpy otherwise; an explicit ``numba`` without numba is an error);
+    be imported, numpy otherwise; an explicit ``numba`` without numba is an error), and the threads of
+    the compiled kernels, :func:`thread_count`: ``NFATC_THREADS`` (unset or 1: the serial kernels;
+    N > 1: their parallel variants on N threads; 0 or ``auto``: all cores).  Both are read at every
+    call, so either can be changed in-process;
   * the field (the compiled side of ``nav_core.field``): :func:`field_forward` (Phi_i, grad_i, the
     per-pair weight of dPhi_i/dq_j and the per-row intermediates), :func:`field_rate` (the exact time
     derivative of grad_i, forward mode) and :func:`other_rate` (sum_j dPhi_i/dq_j . v_j);
@@ -16,16 +19,29 @@ Owns:
     does the same, so the reduction agrees bit for bit.
 
 The numpy code stays the reference: every formula here is the numpy one, written per element in
-the same order of operations (fastmath off, no reassociation, sums in pair order), so the two agree
-to rounding (bit for bit wherever numpy and the C library compute pow/sin/cos alike).  The field
-kernels make one fused pass per owner over its run of pairs (pairs sorted by owner, slot = position
-in the run; anything else falls back to numpy), with no per-pair temporaries beyond scratch of the
-widest row.
+the same order of operations (fastmath off, no reassociation, sums in pair order).  The field's
+per-row powers (N^k, D^(-1/k), and N^(k-1) in the rate) are computed by numpy itself, with the
+reference's expressions, between the compiled passes: numpy's pow is SIMD code that differs from the
+C library's (numba's) by an ulp in a few % of values, which closed-loop runs amplify.  So the field
+agrees with numpy bit for bit, and the filter too wherever numpy and the C library compute sin/cos
+alike (tests/test_compiled.py flies every bundled scenario on both kernels).  The field kernels make
+one fused pass per owner over its run of pairs (pairs sorted by owner, slot = position in the run;
+anything else falls back to numpy), with no per-pair temporaries beyond scratch of the widest row,
+then numpy's powers per row, then a pass per row for Phi_i and grad_i.
+
+Every kernel is a per-block function (rows lo..hi, or pairs lo..hi) called once over everything by the
+serial driver, or from a ``numba.prange`` over blocks by the parallel driver (``*_par``,
+``njit(parallel=True)``): each block writes only its own rows' (owners') output slots and runs the
+same code in the same order, so the parallel results are bit-identical to the serial ones whatever
+the block sizes or the threads.  Small calls run the serial driver (the field under
+PARALLEL_MIN_ROWS rows, the filter under two blocks: thread wake-ups would cost more than they save),
+and the threads wait passively (OMP_WAIT_POLICY=PASSIVE unless set; see ensure_compiled).
 
 numba is imported lazily, on the first use of a compiled kernel (``import nav_core`` stays fast and
 works without numba: then ``AVAILABLE`` is False and everything runs on numpy).  The kernels below
-are plain Python functions until :func:`ensure_compiled` wraps them in ``numba.njit(cache=True)``;
-the compiled machine code is cached on disk, so only the first process pays the compile time.
+are plain Python functions until :func:`ensure_compiled` wraps them in ``numba.njit(cache=True)``
+(the parallel drivers only once NFATC_THREADS asks for them); the compiled machine code is cached on
+disk, so only the first process pays the compile time.
 """
 
 from __future__ import annotations
@@ -39,6 +55,20 @@ import numpy as np
 
 KERNEL_ENV = "NFATC_KERNEL"
 KERNELS = ("numpy", "numba")
+THREADS_ENV = "NFATC_THREADS"
+
+# work per block of the parallel drivers (any size gives the same values; these only balance the
+# threads against the per-block overhead): field rows, pairs of the run check, and pair-candidate
+# evaluations of the filter (its blocks of pairs, or of rows, hold about this many)
+BLOCK_ROWS = 64
+BLOCK_PAIRS = 2048
+BLOCK_WORK = 4096
+# the field runs its parallel drivers from this many rows on, the filter from two blocks on.  A field
+# call launches five parallel regions for ~0.3 us of work per row, and waking a sleeping thread costs
+# ~100 us on an idle VM core (passive waiting, below): measured on 2 idle cores, field + rates on two
+# threads ran 0.45x one thread's speed at 1.25k rows, 1.1x at 12.5k, 1.6x at 125k; the filter (us of
+# work per pair) 1.5x at 250 rows and 1.9x from 2.5k rows on
+PARALLEL_MIN_ROWS = 8192
 
 # the numpy code's constants, repeated so this module needs neither field.py nor resolution.py
 CONTACT_TOLERANCE = 1e-12          # field.CONTACT_TOLERANCE
@@ -51,6 +81,8 @@ ROW_STATE = ("G", "dGx", "dGy", "beta", "dbeta_coef", "y", "band_scale", "in_ban
 (_G, _DGX, _DGY, _BETA, _DBETA, _Y, _BAND, _INBAND, _OX, _OY, _GAMMA, _F, _DF, _N, _A, _D, _DPM1, _AN, _AA,
  _AG, _ABETA, _VALID) = range(len(ROW_STATE))
 _NSTATE = len(ROW_STATE)
+
+prange = range     # the parallel drivers' loop over blocks; numba.prange once they are compiled
 
 _lock = threading.Lock()
 _numba_status: dict[str, Any] = {"tried": False, "available": False, "error": None}
@@ -91,11 +123,41 @@ def kernel_name() -> str:
     return "numba" if _import_numba() else "numpy"
 
 
+def _max_threads() -> int:
+    """The most threads the parallel kernels can use: numba's NUMBA_NUM_THREADS (the cores this process
+    may run on, unless set lower), os.cpu_count() when numba is missing."""
+    if _import_numba():
+        import numba
+        return int(numba.config.NUMBA_NUM_THREADS)
+    return os.cpu_count() or 1
+
+
+def thread_count() -> int:
+    """The threads selected by NFATC_THREADS for the compiled kernels: unset, empty or 1: 1 (the serial
+    kernels); N > 1: the parallel variants on N threads; 0 or auto: all the cores numba may use.
+    Ignored by the numpy kernels."""
+    value = os.environ.get(THREADS_ENV, "").strip().lower()
+    if value in ("", "1"):
+        return 1
+    if value in ("0", "auto"):
+        return _max_threads()
+    threads = int(value) if value.isascii() and value.isdigit() else -1
+    if threads < 1:
+        raise ValueError(f"{THREADS_ENV} must be a number of threads >= 1, or 0 or auto (all cores) "
+                         f"(or unset: 1), not {value!r}")
+    limit = _max_threads()
+    if threads > limit:
+        raise ValueError(f"{THREADS_ENV}={threads}, but numba can run at most {limit} threads here "
+                         f"(NUMBA_NUM_THREADS); set {THREADS_ENV} to at most {limit}, or auto")
+    return threads
+
+
 def use_compiled() -> bool:
-    """True when the compiled kernels are selected (and compiled, or loaded from the cache)."""
+    """True when the compiled kernels are selected (and compiled, or loaded from the cache); checks
+    NFATC_THREADS too (a bad value is an error here, not at the first parallel call)."""
     if kernel_name() != "numba":
         return False
-    ensure_compiled()
+    ensure_compiled(parallel=thread_count() > 1)
     return True
 
 
@@ -103,21 +165,6 @@ def use_compiled() -> bool:
 # Kernels: plain Python until ensure_compiled() turns every name in _KERNELS into a numba dispatcher.
 # Helpers first: a kernel resolves its callees' global names when it is compiled.
 # ------------------------------------------------------------------------------------------------------
-
-def _pow(a, e):
-    """a ** e as numpy computes array ** python float (its fast paths for e in {2, 1, 0.5, -1, 0})."""
-    if e == 2.0:
-        return a * a
-    if e == 1.0:
-        return a
-    if e == 0.5:
-        return math.sqrt(a)
-    if e == -1.0:
-        return 1.0 / a
-    if e == 0.0:
-        return 1.0
-    return a ** e
-
 
 def _np_min(a, b):
     """np.minimum: NaN wins."""
@@ -133,27 +180,50 @@ def _np_max(a, b):
     return a if a >= b else b
 
 
+def _runs_block(owner, slot, rows, lo, hi, start, count):
+    """Check pairs lo..hi-1 against the layout the kernels need (pairs sorted by owner, each owner in
+    one run, slot = position in the run) and record every run's start and length (each written by the
+    one pair that opens or closes the run); False at the first pair out of that layout."""
+    P = owner.shape[0]
+    for p in range(lo, hi):
+        r = owner[p]
+        if r < 0 or r >= rows:
+            return False
+        if p == 0 or r != owner[p - 1]:          # a run opens here: a later owner, slot 0
+            if p > 0 and r < owner[p - 1]:
+                return False
+            if slot[p] != 0:
+                return False
+            start[r] = p
+        elif slot[p] != slot[p - 1] + 1:
+            return False
+        if p == P - 1 or owner[p + 1] != r:      # the run closes here
+            count[r] = slot[p] + 1
+    return True
+
+
 def _row_runs(owner, slot, rows):
     """(ok, start, count) of every row's run of pairs; ok is False unless the pairs are sorted by
     owner and slot is the position in the run (the layout the numpy products assume)."""
     start = np.zeros(rows, dtype=np.int64)
     count = np.zeros(rows, dtype=np.int64)
-    run = 0
-    for p in range(owner.shape[0]):
-        r = owner[p]
-        if r < 0 or r >= rows:
-            return False, start, count
-        if p == 0 or r != owner[p - 1]:
-            if p > 0 and r < owner[p - 1]:
-                return False, start, count
-            if count[r] != 0:
-                return False, start, count
-            run = p
-            start[r] = p
-        if slot[p] != p - run:
-            return False, start, count
-        count[r] += 1
-    return True, start, count
+    ok = _runs_block(owner, slot, rows, 0, owner.shape[0], start, count)
+    return ok, start, count
+
+
+def _row_runs_par(owner, slot, rows, block):
+    """_row_runs over blocks of ``block`` pairs in parallel (the same start and count)."""
+    start = np.zeros(rows, dtype=np.int64)
+    count = np.zeros(rows, dtype=np.int64)
+    P = owner.shape[0]
+    blocks = (P + block - 1) // block
+    good = np.empty(blocks, dtype=np.bool_)
+    for b in prange(blocks):
+        good[b] = _runs_block(owner, slot, rows, b * block, min(P, (b + 1) * block), start, count)
+    ok = True
+    for b in range(blocks):
+        ok = ok and good[b]
+    return ok, start, count
 
 
 def _pair_terms(p, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2):
@@ -172,26 +242,19 @@ def _pair_terms(p, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2):
     return x, inv_scale
 
 
-def _field_forward(px, py, tx, ty, radius, owner, slot, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2,
-                   Rw, band_outer2, ts2, X, Y, cf2, cf3, cdf1, cdf2, k, neg_inv_k, dgamma):
-    """Phi_i, grad_i, per pair the weight loo_ij * coef_ij (grad G_i = sum weight (q_i - q_j)), and the
-    per-row state (ROW_STATE); ok False when the pairs are not laid out in owner runs."""
-    rows = px.shape[0]
-    P = owner.shape[0]
-    ok, start, count = _row_runs(owner, slot, rows)
-    phi = np.empty(rows)
-    grad = np.empty((rows, 2))
-    state = np.empty((_NSTATE, rows))
-    weight = np.empty(P)
-    if not ok:
-        return False, phi, grad, state, weight, start, count
+def _forward_block(lo, hi, start, count, px, py, tx, ty, radius, dx, dy, radius_sum, dist2, has_dist2, buffer,
+                   Rs2, Rw, band_outer2, ts2, X, Y, cf2, cf3, cdf1, cdf2, weight, state):
+    """Rows lo..hi-1, first pass: per row one fused pass over its run of pairs (G_i, grad G_i and per
+    pair weight = loo_ij coef_ij), then the boundary, the target and the cooperation, up to N_i and
+    A_i = G_i beta_i (state rows _G .. _A).  Writes only the rows' state columns and their runs'
+    weights; scratch of the block's widest run."""
     width = 0
-    for r in range(rows):
+    for r in range(lo, hi):
         width = max(width, count[r])
     g_run = np.empty(width)          # g_ij of the run
     coef_run = np.empty(width)       # dg_ij/dq_i = coef (q_i - q_j)
     before = np.empty(width)         # prod of the owner's earlier slots
-    for r in range(rows):
+    for r in range(lo, hi):
         s0 = start[r]
         n = count[r]
         # --- obstacle functions: g_ij = L(x), L(x) = x^3 - 3x^2 + 3x;  L'(x) = 3 (1-x)^2 ------------
@@ -246,26 +309,6 @@ def _field_forward(px, py, tx, ty, radius, owner, slot, dx, dy, radius_sum, dist
         else:
             f = 0.0
             df = 0.0
-        # --- Phi_i = N / (N^k + G beta)^(1/k),  N = gamma + f ------------------------------------------
-        N = gamma + f
-        A = G * beta
-        D = _pow(N, k) + A
-        valid = D > 0.0
-        D_safe = D if valid else 1.0
-        D_pow = _pow(D_safe, neg_inv_k)
-        phi[r] = 1.0 if A <= 0.0 else N * D_pow
-        D_pow_m1 = D_pow / D_safe                    # D^(-1/k - 1)
-        a_N = D_pow_m1 * A                           # dPhi/dN = G beta D^(-1/k-1)
-        a_A = neg_inv_k * N * D_pow_m1               # dPhi/d(G beta)
-        if valid:
-            a_G = a_N * df + a_A * beta
-            a_beta = a_A * G
-        else:
-            a_G = 0.0
-            a_beta = 0.0
-            a_N = 0.0
-        grad[r, 0] = a_N * dgamma * ox + a_G * dGx + a_beta * dbeta_coef * qx
-        grad[r, 1] = a_N * dgamma * oy + a_G * dGy + a_beta * dbeta_coef * qy
         state[_G, r] = G
         state[_DGX, r] = dGx
         state[_DGY, r] = dGy
@@ -279,8 +322,42 @@ def _field_forward(px, py, tx, ty, radius, owner, slot, dx, dy, radius_sum, dist
         state[_GAMMA, r] = gamma
         state[_F, r] = f
         state[_DF, r] = df
-        state[_N, r] = N
-        state[_A, r] = A
+        state[_N, r] = gamma + f                     # N = gamma + f
+        state[_A, r] = G * beta                      # A = G beta
+
+
+def _finish_block(lo, hi, px, py, D, D_pow, neg_inv_k, dgamma, state, phi, grad):
+    """Rows lo..hi-1, second pass: Phi_i = N / (N^k + G beta)^(1/k) and grad_i from the first pass's
+    state and, computed by numpy between the passes exactly as the reference computes them,
+    D = N^k + A and D_pow = where(D > 0, D, 1)^(-1/k)."""
+    for r in range(lo, hi):
+        qx = px[r]
+        qy = py[r]
+        G = state[_G, r]
+        beta = state[_BETA, r]
+        dbeta_coef = state[_DBETA, r]
+        ox = state[_OX, r]
+        oy = state[_OY, r]
+        df = state[_DF, r]
+        N = state[_N, r]
+        A = state[_A, r]
+        Dr = D[r]
+        valid = Dr > 0.0
+        D_safe = Dr if valid else 1.0
+        Dp = D_pow[r]
+        phi[r] = 1.0 if A <= 0.0 else N * Dp
+        D_pow_m1 = Dp / D_safe                       # D^(-1/k - 1)
+        a_N = D_pow_m1 * A                           # dPhi/dN = G beta D^(-1/k-1)
+        a_A = neg_inv_k * N * D_pow_m1               # dPhi/d(G beta)
+        if valid:
+            a_G = a_N * df + a_A * beta
+            a_beta = a_A * G
+        else:
+            a_G = 0.0
+            a_beta = 0.0
+            a_N = 0.0
+        grad[r, 0] = a_N * dgamma * ox + a_G * state[_DGX, r] + a_beta * dbeta_coef * qx
+        grad[r, 1] = a_N * dgamma * oy + a_G * state[_DGY, r] + a_beta * dbeta_coef * qy
         state[_D, r] = D_safe
         state[_DPM1, r] = D_pow_m1
         state[_AN, r] = a_N
@@ -288,18 +365,68 @@ def _field_forward(px, py, tx, ty, radius, owner, slot, dx, dy, radius_sum, dist
         state[_AG, r] = a_G
         state[_ABETA, r] = a_beta
         state[_VALID, r] = 1.0 if valid else 0.0
-    return True, phi, grad, state, weight, start, count
 
 
-def _field_rate(px, py, start, count, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2, state, vx, vy, dvx,
-                dvy, ts2, X, cd2f1, cd2f2, k, neg_inv_k, cDpm1, dgamma):
-    """d/dt grad_i (M,2) along own velocity (vx, vy) per row and the relative velocity (dvx, dvy) =
-    d/dt (q_i - q_j) per pair: forward mode through the products with dual numbers
-    (a, a')(b, b') = (ab, a'b + ab')."""
+def _field_forward(px, py, tx, ty, radius, owner, slot, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2, Rw,
+                   band_outer2, ts2, X, Y, cf2, cf3, cdf1, cdf2):
+    """First pass over every row (_forward_block): ok, state (rows _G .. _A filled), weight per pair, the
+    row runs (start, count); ok False when the pairs are not laid out in owner runs."""
     rows = px.shape[0]
-    out = np.empty((rows, 2))
+    ok, start, count = _row_runs(owner, slot, rows)
+    state = np.empty((_NSTATE, rows))
+    weight = np.empty(owner.shape[0])
+    if ok:
+        _forward_block(0, rows, start, count, px, py, tx, ty, radius, dx, dy, radius_sum, dist2, has_dist2, buffer,
+                       Rs2, Rw, band_outer2, ts2, X, Y, cf2, cf3, cdf1, cdf2, weight, state)
+    return ok, state, weight, start, count
+
+
+def _field_forward_par(px, py, tx, ty, radius, owner, slot, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2, Rw,
+                       band_outer2, ts2, X, Y, cf2, cf3, cdf1, cdf2, block_rows, block_pairs):
+    """_field_forward in parallel: the run check over blocks of pairs, the rows over blocks of owners
+    (each block writes only its rows' state and its runs' weights; the same per-row code and order)."""
+    rows = px.shape[0]
+    ok, start, count = _row_runs_par(owner, slot, rows, block_pairs)
+    state = np.empty((_NSTATE, rows))
+    weight = np.empty(owner.shape[0])
+    if ok:
+        blocks = (rows + block_rows - 1) // block_rows
+        for b in prange(blocks):
+            _forward_block(b * block_rows, min(rows, (b + 1) * block_rows), start, count, px, py, tx, ty, radius,
+                           dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2, Rw, band_outer2, ts2, X, Y, cf2, cf3,
+                           cdf1, cdf2, weight, state)
+    return ok, state, weight, start, count
+
+
+def _field_finish(px, py, D, D_pow, neg_inv_k, dgamma, state):
+    """Second pass over every row (_finish_block): phi (M,), grad (M, 2); the rest of state filled."""
+    rows = px.shape[0]
+    phi = np.empty(rows)
+    grad = np.empty((rows, 2))
+    _finish_block(0, rows, px, py, D, D_pow, neg_inv_k, dgamma, state, phi, grad)
+    return phi, grad
+
+
+def _field_finish_par(px, py, D, D_pow, neg_inv_k, dgamma, state, block_rows):
+    """_field_finish over blocks of rows in parallel."""
+    rows = px.shape[0]
+    phi = np.empty(rows)
+    grad = np.empty((rows, 2))
+    blocks = (rows + block_rows - 1) // block_rows
+    for b in prange(blocks):
+        _finish_block(b * block_rows, min(rows, (b + 1) * block_rows), px, py, D, D_pow, neg_inv_k, dgamma, state,
+                      phi, grad)
+    return phi, grad
+
+
+def _rate_block(lo, hi, px, py, start, count, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2, state, vx, vy,
+                dvx, dvy, Nkm1, ts2, X, cd2f1, cd2f2, k, neg_inv_k, cDpm1, dgamma, out):
+    """Rows lo..hi-1 of d/dt grad_i along own velocity (vx, vy) per row and the relative velocity
+    (dvx, dvy) = d/dt (q_i - q_j) per pair: forward mode through the products with dual numbers
+    (a, a')(b, b') = (ab, a'b + ab'); Nkm1 = N^(k-1) per row (numpy's pow, as the reference).  Writes
+    only out[lo:hi]; scratch of the block's widest run."""
     width = 0
-    for r in range(rows):
+    for r in range(lo, hi):
         width = max(width, count[r])
     t = np.empty(width)
     t_rate = np.empty(width)
@@ -309,7 +436,7 @@ def _field_rate(px, py, start, count, dx, dy, radius_sum, dist2, has_dist2, buff
     before_rate = np.empty(width)
     after = np.empty(width)
     after_rate = np.empty(width)
-    for r in range(rows):
+    for r in range(lo, hi):
         s0 = start[r]
         n = count[r]
         for i in range(n):
@@ -395,7 +522,7 @@ def _field_rate(px, py, start, count, dx, dy, radius_sum, dist2, has_dist2, buff
         # a_N = A D^(-1/k-1), a_A = -N D^(-1/k-1)/k, a_G = a_N f' + a_A beta, a_beta = a_A G
         N_rate = gamma_rate + f_rate
         A_rate = G_rate * beta + G * beta_rate
-        D_rate = k * _pow(N, k - 1.0) * N_rate + A_rate
+        D_rate = k * Nkm1[r] * N_rate + A_rate                         # Nkm1 = N^(k-1) (numpy's pow)
         D_pow_m1_rate = cDpm1 * D_pow_m1 * D_rate / D
         a_N_rate = D_pow_m1_rate * A + D_pow_m1 * A_rate
         a_A_rate = neg_inv_k * (N_rate * D_pow_m1 + N * D_pow_m1_rate)
@@ -409,18 +536,55 @@ def _field_rate(px, py, start, count, dx, dy, radius_sum, dist2, has_dist2, buff
                      + a_beta_rate * dbeta_coef * qx + a_beta * (dbeta_coef_rate * qx + dbeta_coef * vxr))
         out[r, 1] = (a_N_rate * dgamma * oy + a_N * dgamma * vyr + a_G_rate * dGy + a_G * dGy_rate
                      + a_beta_rate * dbeta_coef * qy + a_beta * (dbeta_coef_rate * qy + dbeta_coef * vyr))
+
+
+def _field_rate(px, py, start, count, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2, state, vx, vy, dvx, dvy,
+                Nkm1, ts2, X, cd2f1, cd2f2, k, neg_inv_k, cDpm1, dgamma):
+    """d/dt grad_i (M, 2) of every row (_rate_block)."""
+    rows = px.shape[0]
+    out = np.empty((rows, 2))
+    _rate_block(0, rows, px, py, start, count, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2, state, vx, vy,
+                dvx, dvy, Nkm1, ts2, X, cd2f1, cd2f2, k, neg_inv_k, cDpm1, dgamma, out)
     return out
 
 
-def _other_rate(start, count, weight, dx, dy, vx, vy, a_G):
-    """sum_j (dPhi_i/dq_j) . v_j = -dPhi/dG_i sum_j loo_ij coef_ij (q_i - q_j) . v_j per row."""
-    rows = start.shape[0]
-    out = np.empty(rows)
-    for r in range(rows):
+def _field_rate_par(px, py, start, count, dx, dy, radius_sum, dist2, has_dist2, buffer, Rs2, state, vx, vy, dvx,
+                    dvy, Nkm1, ts2, X, cd2f1, cd2f2, k, neg_inv_k, cDpm1, dgamma, block_rows):
+    """_field_rate over blocks of rows in parallel."""
+    rows = px.shape[0]
+    out = np.empty((rows, 2))
+    blocks = (rows + block_rows - 1) // block_rows
+    for b in prange(blocks):
+        _rate_block(b * block_rows, min(rows, (b + 1) * block_rows), px, py, start, count, dx, dy, radius_sum, dist2,
+                    has_dist2, buffer, Rs2, state, vx, vy, dvx, dvy, Nkm1, ts2, X, cd2f1, cd2f2, k, neg_inv_k, cDpm1,
+                    dgamma, out)
+    return out
+
+
+def _other_block(lo, hi, start, count, weight, dx, dy, vx, vy, a_G, out):
+    """Rows lo..hi-1 of sum_j (dPhi_i/dq_j) . v_j = -dPhi/dG_i sum_j loo_ij coef_ij (q_i - q_j) . v_j."""
+    for r in range(lo, hi):
         total = 0.0
         for p in range(start[r], start[r] + count[r]):
             total += weight[p] * (dx[p] * vx[p] + dy[p] * vy[p])
         out[r] = -a_G[r] * total
+
+
+def _other_rate(start, count, weight, dx, dy, vx, vy, a_G):
+    """sum_j (dPhi_i/dq_j) . v_j per row (_other_block)."""
+    rows = start.shape[0]
+    out = np.empty(rows)
+    _other_block(0, rows, start, count, weight, dx, dy, vx, vy, a_G, out)
+    return out
+
+
+def _other_rate_par(start, count, weight, dx, dy, vx, vy, a_G, block_rows):
+    """_other_rate over blocks of rows in parallel."""
+    rows = start.shape[0]
+    out = np.empty(rows)
+    blocks = (rows + block_rows - 1) // block_rows
+    for b in prange(blocks):
+        _other_block(b * block_rows, min(rows, (b + 1) * block_rows), start, count, weight, dx, dy, vx, vy, a_G, out)
     return out
 
 
@@ -541,30 +705,39 @@ def _pair_path(r0x, r0y, n2, tm, te, TT, mx, my, ex, ey, v3x_own, v3y_own, recip
     return _np_min(b, d2), _np_min(e, te + e3), fx * fx + fy * fy
 
 
-def _own_velocity(R, K, mean_speed, psi_end):
-    """Own velocity on the new heading, once per row and candidate: V cos(psi_end), V sin(psi_end)."""
-    v3x_row = np.empty((R, K))
-    v3y_row = np.empty((R, K))
-    for o in range(R):
+def _own_velocity_block(lo, hi, K, mean_speed, psi_end, v3x_row, v3y_row):
+    """Own velocity on the new heading, rows lo..hi-1 and every candidate: V cos(psi_end), V sin(psi_end)."""
+    for o in range(lo, hi):
         for k in range(K):
             speed = mean_speed[o, k]
             heading = psi_end[o, k]
             v3x_row[o, k] = speed * math.cos(heading)
             v3y_row[o, k] = speed * math.sin(heading)
+
+
+def _own_velocity(R, K, mean_speed, psi_end):
+    """Own velocity on the new heading, once per row and candidate (_own_velocity_block)."""
+    v3x_row = np.empty((R, K))
+    v3y_row = np.empty((R, K))
+    _own_velocity_block(0, R, K, mean_speed, psi_end, v3x_row, v3y_row)
     return v3x_row, v3y_row
 
 
-def _nearest_approach(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, dx, dy,
-                      vjx, vjy, need2, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn):
-    """(P, K) best d2, entry time, end d2 (resolution.nearest_approach, per element).  Own arrays are
-    (R, K) (the wrapper repeats a (R, 1) column along the candidates)."""
-    P = owner_row.shape[0]
-    R = t_mid.shape[0]
-    best = np.empty((P, K))
-    entry = np.empty((P, K))
-    end = np.empty((P, K))
-    v3x_row, v3y_row = _own_velocity(R, K, mean_speed, psi_end)
-    for p in range(P):
+def _own_velocity_par(R, K, mean_speed, psi_end, block_rows):
+    """_own_velocity over blocks of rows in parallel."""
+    v3x_row = np.empty((R, K))
+    v3y_row = np.empty((R, K))
+    blocks = (R + block_rows - 1) // block_rows
+    for b in prange(blocks):
+        _own_velocity_block(b * block_rows, min(R, (b + 1) * block_rows), K, mean_speed, psi_end, v3x_row, v3y_row)
+    return v3x_row, v3y_row
+
+
+def _nearest_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, owner_row, dx, dy, vjx, vjy, need2,
+                   twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn, v3x_row, v3y_row, best, entry, end):
+    """Pairs lo..hi-1 of resolution.nearest_approach, per element: best d2, entry time, end d2 (writes
+    only those pairs' rows of best, entry, end)."""
+    for p in range(lo, hi):
         o = owner_row[p]
         recip = has_twice and twice[p]
         vx0 = vel_x[o] if recip else 0.0
@@ -576,6 +749,36 @@ def _nearest_approach(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, p
                 mid_x[o, k], mid_y[o, k], end_x[o, k],
                 end_y[o, k], v3x_row[o, k], v3y_row[o, k], recip, vx0, vy0, vjx[p], vjy[p], has_turn,
                 turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
+
+
+def _nearest_approach(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, dx, dy,
+                      vjx, vjy, need2, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn):
+    """(P, K) best d2, entry time, end d2 (resolution.nearest_approach, per element).  Own arrays are
+    (R, K) (the wrapper repeats a (R, 1) column along the candidates)."""
+    P = owner_row.shape[0]
+    best = np.empty((P, K))
+    entry = np.empty((P, K))
+    end = np.empty((P, K))
+    v3x_row, v3y_row = _own_velocity(t_mid.shape[0], K, mean_speed, psi_end)
+    _nearest_block(0, P, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, owner_row, dx, dy, vjx, vjy, need2, twice,
+                   has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn, v3x_row, v3y_row, best, entry, end)
+    return best, entry, end
+
+
+def _nearest_approach_par(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, dx, dy,
+                          vjx, vjy, need2, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn, block_rows,
+                          block_pairs):
+    """_nearest_approach in parallel: the own velocities over blocks of rows, the pairs over blocks of pairs."""
+    P = owner_row.shape[0]
+    best = np.empty((P, K))
+    entry = np.empty((P, K))
+    end = np.empty((P, K))
+    v3x_row, v3y_row = _own_velocity_par(t_mid.shape[0], K, mean_speed, psi_end, block_rows)
+    blocks = (P + block_pairs - 1) // block_pairs
+    for b in prange(blocks):
+        _nearest_block(b * block_pairs, min(P, (b + 1) * block_pairs), t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K,
+                       owner_row, dx, dy, vjx, vjy, need2, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j,
+                       has_turn, v3x_row, v3y_row, best, entry, end)
     return best, entry, end
 
 
@@ -626,25 +829,18 @@ def _reduceat_sum(a, start, stop):
     return a[start] + _pairwise_sum(a, start + 1, stop)
 
 
-def _reduce_violations(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, starts,
-                       dx, dy, vjx, vjy, need, separation, horizon, firm, has_firm, twice, has_twice, vel_x, vel_y,
-                       psi_j, speed_j, w_j, has_turn, worst_weight, firm_weight, soon_offset, depth_offset,
-                       opening):
-    """resolution.reduce_violations fused: per row (its run starts[r]..starts[r+1], as reduceat takes
-    it) and candidate, every pair's nearest approach in registers, reduced on the fly into the (rows, K)
-    outputs (feasible, conflict_cost, firm_violated, end_ratio, clearance); penalties kept only for the
-    row's run (the sum in np.add.reduceat's order)."""
+def _violations_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, owner_row, starts, dx, dy, vjx, vjy,
+                      need, separation, horizon, firm, has_firm, twice, has_twice, vel_x, vel_y, psi_j, speed_j,
+                      w_j, has_turn, worst_weight, firm_weight, soon_offset, depth_offset, opening, v3x_row,
+                      v3y_row, feasible, conflict_cost, firm_violated, end_ratio, clearance):
+    """Rows lo..hi-1 of resolution.reduce_violations fused: per row (its run starts[r]..starts[r+1], as
+    reduceat takes it) and candidate, every pair's nearest approach in registers, reduced on the fly
+    into the rows' (K,) outputs; penalties kept only for the row's run (the sum in np.add.reduceat's
+    order); scratch of the block's widest run."""
     rows = starts.shape[0]
     P = owner_row.shape[0]
-    R = t_mid.shape[0]
-    feasible = np.empty((rows, K), dtype=np.bool_)
-    conflict_cost = np.empty((rows, K))
-    firm_violated = np.zeros((rows, K), dtype=np.bool_)
-    end_ratio = np.empty((rows, K))
-    clearance = np.empty((rows, K))
-    v3x_row, v3y_row = _own_velocity(R, K, mean_speed, psi_end)
     width = 0
-    for r in range(rows):
+    for r in range(lo, hi):
         stop = starts[r + 1] if r + 1 < rows else P
         if stop <= starts[r]:                # reduceat: a run that does not advance is its first pair
             stop = starts[r] + 1
@@ -662,7 +858,7 @@ def _reduce_violations(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, 
     sin_m_run = np.empty(width)
     d0_run = np.empty(width)
     inside_run = np.empty(width, dtype=np.bool_)
-    for r in range(rows):
+    for r in range(lo, hi):
         s0 = starts[r]
         stop = starts[r + 1] if r + 1 < rows else P
         if stop <= s0:
@@ -737,32 +933,120 @@ def _reduce_violations(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, 
             conflict_cost[r, k] = _reduceat_sum(penalty, 0, n) + worst_weight * worst
             end_ratio[r, k] = ratio_min
             clearance[r, k] = clear_min
+
+
+def _reduce_violations(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, starts, dx,
+                       dy, vjx, vjy, need, separation, horizon, firm, has_firm, twice, has_twice, vel_x, vel_y,
+                       psi_j, speed_j, w_j, has_turn, worst_weight, firm_weight, soon_offset, depth_offset,
+                       opening):
+    """resolution.reduce_violations fused, every row (_violations_block): (feasible, conflict_cost,
+    firm_violated, end_ratio, clearance), (rows, K) each."""
+    rows = starts.shape[0]
+    feasible = np.empty((rows, K), dtype=np.bool_)
+    conflict_cost = np.empty((rows, K))
+    firm_violated = np.zeros((rows, K), dtype=np.bool_)
+    end_ratio = np.empty((rows, K))
+    clearance = np.empty((rows, K))
+    v3x_row, v3y_row = _own_velocity(t_mid.shape[0], K, mean_speed, psi_end)
+    _violations_block(0, rows, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, owner_row, starts, dx, dy, vjx, vjy,
+                      need, separation, horizon, firm, has_firm, twice, has_twice, vel_x, vel_y, psi_j, speed_j,
+                      w_j, has_turn, worst_weight, firm_weight, soon_offset, depth_offset, opening, v3x_row,
+                      v3y_row, feasible, conflict_cost, firm_violated, end_ratio, clearance)
     return feasible, conflict_cost, firm_violated, end_ratio, clearance
 
 
-_KERNELS = ("_pow", "_np_min", "_np_max", "_row_runs", "_pair_terms", "_field_forward", "_field_rate",
-            "_other_rate", "_breach", "_threat_at", "_threat_setup", "_pair_path", "_own_velocity",
-            "_nearest_approach", "_pairwise_sum", "_reduceat_sum", "_reduce_violations")
+def _reduce_violations_par(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, starts,
+                           dx, dy, vjx, vjy, need, separation, horizon, firm, has_firm, twice, has_twice, vel_x,
+                           vel_y, psi_j, speed_j, w_j, has_turn, worst_weight, firm_weight, soon_offset,
+                           depth_offset, opening, block_rows):
+    """_reduce_violations over blocks of rows in parallel (each block writes only its rows' outputs)."""
+    rows = starts.shape[0]
+    feasible = np.empty((rows, K), dtype=np.bool_)
+    conflict_cost = np.empty((rows, K))
+    firm_violated = np.zeros((rows, K), dtype=np.bool_)
+    end_ratio = np.empty((rows, K))
+    clearance = np.empty((rows, K))
+    v3x_row, v3y_row = _own_velocity_par(t_mid.shape[0], K, mean_speed, psi_end, block_rows)
+    blocks = (rows + block_rows - 1) // block_rows
+    for b in prange(blocks):
+        _violations_block(b * block_rows, min(rows, (b + 1) * block_rows), t_mid, t_end, T, mid_x, mid_y, end_x,
+                          end_y, K, owner_row, starts, dx, dy, vjx, vjy, need, separation, horizon, firm, has_firm,
+                          twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn, worst_weight, firm_weight,
+                          soon_offset, depth_offset, opening, v3x_row, v3y_row, feasible, conflict_cost,
+                          firm_violated, end_ratio, clearance)
+    return feasible, conflict_cost, firm_violated, end_ratio, clearance
+
+
+# the serial kernels and their helpers (callees first); the parallel drivers, compiled with parallel=True
+# only when NFATC_THREADS asks for more than one thread.  The parallel drivers are separate functions,
+# not the serial ones recompiled: numba's on-disk cache keys an entry by the function and its bytecode,
+# not by the parallel flag, so one function compiled both ways would load the other's machine code.
+_KERNELS = ("_np_min", "_np_max", "_runs_block", "_row_runs", "_pair_terms", "_forward_block", "_finish_block",
+            "_field_forward", "_field_finish", "_rate_block", "_field_rate", "_other_block", "_other_rate", "_breach",
+            "_threat_at", "_threat_setup", "_pair_path", "_own_velocity_block", "_own_velocity", "_nearest_block",
+            "_nearest_approach", "_pairwise_sum", "_reduceat_sum", "_violations_block", "_reduce_violations")
+_PARALLEL_KERNELS = ("_row_runs_par", "_field_forward_par", "_field_finish_par", "_field_rate_par", "_other_rate_par",
+                     "_own_velocity_par", "_nearest_approach_par", "_reduce_violations_par")
 # per-kernel njit options beyond the common ones: the fused reduction divides as numpy does (by a
 # horizon or separation of 0: inf / NaN, as in the reference, not ZeroDivisionError)
-_NJIT_OPTIONS = {"_reduce_violations": {"error_model": "numpy"}}
-_compiled = {"done": False}
+_NJIT_OPTIONS = {"_violations_block": {"error_model": "numpy"}, "_reduce_violations": {"error_model": "numpy"},
+                 "_reduce_violations_par": {"error_model": "numpy"}}
+_compiled = {"done": False, "parallel": False}
 
 
-def ensure_compiled() -> None:
-    """Wrap the kernels in numba.njit(cache=True) (once per process; fastmath off)."""
-    if _compiled["done"]:
+def ensure_compiled(parallel: bool = False) -> None:
+    """Wrap the kernels in numba.njit(cache=True) (once per process; fastmath off); with ``parallel``
+    also the parallel drivers (numba.njit(parallel=True, cache=True))."""
+    if _compiled["done"] and (_compiled["parallel"] or not parallel):
         return
     if not _import_numba():
         raise RuntimeError(f"numba cannot be imported ({_numba_status['error']})")
     import numba
     with _lock:
+        scope = globals()
         if not _compiled["done"]:
-            scope = globals()
             for name in _KERNELS:
                 options = dict(cache=True, fastmath=False, nogil=True, **_NJIT_OPTIONS.get(name, {}))
                 scope[name] = numba.njit(**options)(scope[name])
             _compiled["done"] = True
+        if parallel and not _compiled["parallel"]:
+            # GNU OpenMP (numba's threading layer when TBB is missing) spins its waiting threads for
+            # ~300k pause loops (~7 ms on this 2-core VM) before sleeping.  On cores shared with other
+            # work that costs about the spin per parallel region: 7.6 ms per empty region with one
+            # other busy process, steps 20-30x slower on 2 threads than on 1; passive waiting (sleep at
+            # once) measured 4 us per region there, and ~100 us per wake-up on idle cores (where a
+            # spinning thread answers at once: field + rates 1.5x instead of 1.1x at 12.5k rows).  So
+            # passive unless the user chose (OMP_WAIT_POLICY, or GOMP_SPINCOUNT for a short spin on
+            # dedicated cores); libgomp reads it once, when numba loads it at the first parallel launch
+            # (no effect if something in the process loaded libgomp before).
+            os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+            scope["prange"] = numba.prange          # the drivers' loops over blocks (plain range until now)
+            for name in _PARALLEL_KERNELS:
+                options = dict(cache=True, fastmath=False, nogil=True, parallel=True, **_NJIT_OPTIONS.get(name, {}))
+                scope[name] = numba.njit(**options)(scope[name])
+            _compiled["parallel"] = True
+
+
+def _use_parallel(items: int, minimum: int, parallel: bool | None = None) -> bool:
+    """Whether a call over ``items`` rows or pairs runs a parallel driver: NFATC_THREADS > 1 and at
+    least ``minimum`` items (``parallel`` True or False forces the choice; True runs on
+    thread_count() threads, 1 included).  Sets numba's thread count (per calling thread) to match."""
+    if parallel is False:
+        return False
+    threads = thread_count()
+    if parallel is None and (threads <= 1 or items < minimum):
+        return False
+    ensure_compiled(parallel=True)
+    import numba
+    if numba.get_num_threads() != threads:
+        numba.set_num_threads(threads)
+    return True
+
+
+
+def _field_minimum() -> int:
+    """Rows from which the field runs its parallel drivers: two blocks, and PARALLEL_MIN_ROWS."""
+    return max(2 * BLOCK_ROWS, PARALLEL_MIN_ROWS)
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -793,43 +1077,67 @@ def _constants(params: Any) -> dict[str, float]:
 
 def field_forward(px: np.ndarray, py: np.ndarray, tx: np.ndarray, ty: np.ndarray, radius: np.ndarray,
                   owner: np.ndarray, slot: np.ndarray, dx: np.ndarray, dy: np.ndarray, radius_sum: np.ndarray,
-                  params: Any, dist2: np.ndarray | None = None) -> dict[str, Any] | None:
+                  params: Any, dist2: np.ndarray | None = None, *, parallel: bool | None = None
+                  ) -> dict[str, Any] | None:
     """The compiled field_kernel_xy: a dict with phi (M,), grad (M,2), weight (P,) = loo_ij coef_ij,
     state (len(ROW_STATE), M), the row runs (start, count) and the inputs field_rate needs again;
-    None when the pairs are not in owner runs (the caller then uses numpy)."""
+    None when the pairs are not in owner runs (the caller then uses numpy).  ``parallel``: None picks
+    the variant by NFATC_THREADS (and the size), True / False force it (the same values either way)."""
     ensure_compiled()
     c = _constants(params)
     arrays = dict(px=_f64(px), py=_f64(py), dx=_f64(dx), dy=_f64(dy), radius_sum=_f64(radius_sum),
                   dist2=_EMPTY if dist2 is None else _f64(dist2))
     has_dist2 = dist2 is not None
-    ok, phi, grad, state, weight, start, count = _field_forward(
-        arrays["px"], arrays["py"], _f64(tx), _f64(ty), _f64(radius), _i64(owner), _i64(slot), arrays["dx"],
-        arrays["dy"], arrays["radius_sum"], arrays["dist2"], has_dist2, c["buffer"], c["Rs2"], c["Rw"],
-        c["band_outer2"], c["ts2"], c["X"], c["Y"], c["cf2"], c["cf3"], c["cdf1"], c["cdf2"], c["k"],
-        c["neg_inv_k"], c["dgamma"])
+    rows = arrays["px"].shape[0]
+    par = _use_parallel(rows, _field_minimum(), parallel)
+    inputs = (arrays["px"], arrays["py"], _f64(tx), _f64(ty), _f64(radius), _i64(owner), _i64(slot), arrays["dx"],
+              arrays["dy"], arrays["radius_sum"], arrays["dist2"], has_dist2, c["buffer"], c["Rs2"], c["Rw"],
+              c["band_outer2"], c["ts2"], c["X"], c["Y"], c["cf2"], c["cf3"], c["cdf1"], c["cdf2"])
+    if par:
+        ok, state, weight, start, count = _field_forward_par(*inputs, BLOCK_ROWS, BLOCK_PAIRS)
+    else:
+        ok, state, weight, start, count = _field_forward(*inputs)
     if not ok:
         return None
+    # The row powers by numpy, in the reference's own expressions (field.field_kernel_xy_numpy: D = N**k + A,
+    # D_pow = where(D > 0, D, 1) ** (-1/k)): numpy's pow is SIMD code that differs from the C library's
+    # (numba's) by an ulp in ~5 % of values on AVX-512 machines, and a closed loop amplifies that ulp to
+    # visibly different trajectories within a few hundred steps.  Per row, not per pair: cheap.
+    k = params.k
+    D = state[_N] ** k + state[_A]
+    D_pow = np.where(D > 0.0, D, 1.0) ** (-1.0 / k)
+    if par:
+        phi, grad = _field_finish_par(arrays["px"], arrays["py"], D, D_pow, c["neg_inv_k"], c["dgamma"], state,
+                                      BLOCK_ROWS)
+    else:
+        phi, grad = _field_finish(arrays["px"], arrays["py"], D, D_pow, c["neg_inv_k"], c["dgamma"], state)
     return dict(arrays, phi=phi, grad=grad, weight=weight, state=state, start=start, count=count,
                 has_dist2=has_dist2, constants=c)
 
 
 def field_rate(forward: dict[str, Any], params: Any, vx: np.ndarray, vy: np.ndarray, dvx: np.ndarray,
-               dvy: np.ndarray) -> np.ndarray:
+               dvy: np.ndarray, *, parallel: bool | None = None) -> np.ndarray:
     """The compiled field_rate: d/dt grad_i (M,2) from what field_forward returned.  As in the numpy
     field_rate, the pair geometry is the forward evaluation's and the row constants (k, X, Y, the
-    target scale) are ``params``'."""
+    target scale) are ``params``'; N^(k-1) by numpy, as the reference computes it."""
     f, pair, c = forward, forward["constants"], _constants(params)
-    return _field_rate(f["px"], f["py"], f["start"], f["count"], f["dx"], f["dy"], f["radius_sum"], f["dist2"],
-                       f["has_dist2"], pair["buffer"], pair["Rs2"], f["state"], _f64(vx), _f64(vy), _f64(dvx),
-                       _f64(dvy), c["ts2"], c["X"], c["cd2f1"], c["cd2f2"], c["k"], c["neg_inv_k"], c["cDpm1"],
-                       c["dgamma"])
+    Nkm1 = f["state"][_N] ** (params.k - 1.0)
+    inputs = (f["px"], f["py"], f["start"], f["count"], f["dx"], f["dy"], f["radius_sum"], f["dist2"], f["has_dist2"],
+              pair["buffer"], pair["Rs2"], f["state"], _f64(vx), _f64(vy), _f64(dvx), _f64(dvy), Nkm1, c["ts2"],
+              c["X"], c["cd2f1"], c["cd2f2"], c["k"], c["neg_inv_k"], c["cDpm1"], c["dgamma"])
+    if _use_parallel(f["px"].shape[0], _field_minimum(), parallel):
+        return _field_rate_par(*inputs, BLOCK_ROWS)
+    return _field_rate(*inputs)
 
 
-def other_rate(forward: dict[str, Any], vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
+def other_rate(forward: dict[str, Any], vx: np.ndarray, vy: np.ndarray, *, parallel: bool | None = None
+               ) -> np.ndarray:
     """The compiled FieldResult.other_rate: sum_j (dPhi_i/dq_j) . v_j per row."""
     f = forward
-    return _other_rate(f["start"], f["count"], f["weight"], f["dx"], f["dy"], _f64(vx), _f64(vy),
-                       f["state"][_AG])
+    inputs = (f["start"], f["count"], f["weight"], f["dx"], f["dy"], _f64(vx), _f64(vy), f["state"][_AG])
+    if _use_parallel(f["start"].shape[0], _field_minimum(), parallel):
+        return _other_rate_par(*inputs, BLOCK_ROWS)
+    return _other_rate(*inputs)
 
 
 def _own_2d(a: Any, shape: tuple[int, int]) -> np.ndarray:
@@ -844,8 +1152,8 @@ def _own_2d(a: Any, shape: tuple[int, int]) -> np.ndarray:
 def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray, vjx: np.ndarray,
                      vjy: np.ndarray, need2: np.ndarray, reciprocal: np.ndarray | None = None,
                      velocity: tuple[np.ndarray, np.ndarray] | None = None,
-                     threat_turn: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     threat_turn: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, *,
+                     parallel: bool | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """resolution.nearest_approach, compiled: (P, K) squared nearest predicted distance over the
     look-ahead, the time it first drops below sqrt(need2) (inf: never within T), and the squared
     distance at the end of the look-ahead.  Same arguments, same values."""
@@ -866,14 +1174,21 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
         twice, vel_x, vel_y = np.zeros(0, dtype=np.bool_), _EMPTY, _EMPTY
     has_turn = threat_turn is not None
     psi_j, speed_j, w_j = (_f64(a) for a in threat_turn) if has_turn else (_EMPTY, _EMPTY, _EMPTY)
-    return _nearest_approach(*own2, int(shape[1]), _i64(owner_row), _f64(dx), _f64(dy), _f64(vjx), _f64(vjy),
-                             _f64(need2), twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn)
+    owner = _i64(owner_row)
+    K = int(shape[1])
+    inputs = (*own2, K, owner, _f64(dx), _f64(dy), _f64(vjx), _f64(vjy), _f64(need2), twice, has_twice, vel_x, vel_y,
+              psi_j, speed_j, w_j, has_turn)
+    block = max(1, BLOCK_WORK // max(K, 1))               # pairs per block: ~BLOCK_WORK pair-candidates
+    if _use_parallel(owner.shape[0], 2 * block, parallel):
+        return _nearest_approach_par(*inputs, BLOCK_ROWS, block)
+    return _nearest_approach(*inputs)
 
 
 def reduce_violations(own: tuple, owner_local: np.ndarray, starts: np.ndarray, dx: np.ndarray, dy: np.ndarray,
                       vjx: np.ndarray, vjy: np.ndarray, need: np.ndarray, separation: np.ndarray,
                       horizon: np.ndarray, firm: np.ndarray | None, reciprocal: np.ndarray | None,
-                      velocity: tuple[np.ndarray, np.ndarray] | None, threat_turn: tuple | None):
+                      velocity: tuple[np.ndarray, np.ndarray] | None, threat_turn: tuple | None, *,
+                      parallel: bool | None = None):
     """resolution.reduce_violations, compiled and fused: the same arguments, the same Violations
     ((rows, K) each; rows = len(starts), the runs as np.*.reduceat takes them), without the (P, K)
     arrays of the numpy reference.  WORST_WEIGHT, FIRM_WEIGHT, PENALTY_OFFSET and OPENING_TOLERANCE
@@ -912,10 +1227,17 @@ def reduce_violations(own: tuple, owner_local: np.ndarray, starts: np.ndarray, d
     psi_j, speed_j, w_j = (_f64(a) for a in threat_turn) if has_turn else (_EMPTY, _EMPTY, _EMPTY)
     offset = float(res.PENALTY_OFFSET)
     opening = 1.0 - float(res.OPENING_TOLERANCE)
-    feasible, conflict_cost, firm_violated, end_ratio, clearance = _reduce_violations(
-        *own2, K, owner, runs, _f64(dx), _f64(dy), _f64(vjx), _f64(vjy), _f64(need), _f64(separation),
-        _f64(horizon), firm_, has_firm, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn,
-        float(res.WORST_WEIGHT), float(res.FIRM_WEIGHT), offset, offset, opening)
+    inputs = (*own2, K, owner, runs, _f64(dx), _f64(dy), _f64(vjx), _f64(vjy), _f64(need), _f64(separation),
+              _f64(horizon), firm_, has_firm, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn,
+              float(res.WORST_WEIGHT), float(res.FIRM_WEIGHT), offset, offset, opening)
+    rows = runs.shape[0]
+    # rows per block: ~BLOCK_WORK pair-candidates at the mean run length
+    block = max(1, (BLOCK_WORK * max(rows, 1)) // (max(K, 1) * max(P, 1)))
+    if _use_parallel(rows, 2 * block, parallel):
+        result = _reduce_violations_par(*inputs, block)
+    else:
+        result = _reduce_violations(*inputs)
+    feasible, conflict_cost, firm_violated, end_ratio, clearance = result
     return res.Violations(feasible=feasible, conflict_cost=conflict_cost, firm_violated=firm_violated,
                           end_ratio=end_ratio, clearance=clearance)
 
@@ -923,7 +1245,9 @@ def reduce_violations(own: tuple, owner_local: np.ndarray, starts: np.ndarray, d
 def warm_up() -> float:
     """Call every compiled kernel once on a tiny input (each type specialisation the engine uses),
     so that the compile, or the load from numba's on-disk cache, happens now and not inside the
-    first step that needs the kernel.  Seconds it took; 0 when the numpy kernels are selected."""
+    first step that needs the kernel: the serial kernels, and with NFATC_THREADS > 1 the parallel
+    variants too (the serial ones still run calls of one block or less).  Seconds it took; 0 when
+    the numpy kernels are selected."""
     if not use_compiled():
         return 0.0
     import time
@@ -934,15 +1258,17 @@ def warm_up() -> float:
     params = NFParams(workspace_radius=20.0, sensing_radius=3.0)
     x = np.array([0.0, 1.0])
     owner = np.array([0, 1])
-    forward = field_forward(x, x, x, x, np.full(2, 0.3), owner, np.zeros(2, dtype=np.int64), x - 0.5, x + 0.5,
-                            np.full(2, 0.6), params)
-    other_rate(forward, x, x)
-    field_rate(forward, params, x, x, x, x)
     ones = np.ones((2, 1))
     own = (ones, ones, ones, (ones, ones), (ones, ones), ones, ones)
-    nearest_approach(own, owner, x, x, x, x, x, owner > 0, (x, x), (x, x, x))
-    nearest_approach(own, owner, x, x, x, x, x)
-    reduce_violations(own, owner, np.array([0, 1]), x, x, x, x, x + 1, x + 1, x + 1, owner > 0, owner > 0, (x, x),
-                      (x, x, x))
-    reduce_violations(own, owner, np.array([0, 1]), x, x, x, x, x + 1, x + 1, x + 1, None, None, (x, x), None)
+    for parallel in ((False, True) if thread_count() > 1 else (False,)):
+        forward = field_forward(x, x, x, x, np.full(2, 0.3), owner, np.zeros(2, dtype=np.int64), x - 0.5, x + 0.5,
+                                np.full(2, 0.6), params, parallel=parallel)
+        other_rate(forward, x, x, parallel=parallel)
+        field_rate(forward, params, x, x, x, x, parallel=parallel)
+        nearest_approach(own, owner, x, x, x, x, x, owner > 0, (x, x), (x, x, x), parallel=parallel)
+        nearest_approach(own, owner, x, x, x, x, x, parallel=parallel)
+        reduce_violations(own, owner, np.array([0, 1]), x, x, x, x, x + 1, x + 1, x + 1, owner > 0, owner > 0, (x, x),
+                          (x, x, x), parallel=parallel)
+        reduce_violations(own, owner, np.array([0, 1]), x, x, x, x, x + 1, x + 1, x + 1, None, None, (x, x), None,
+                          parallel=parallel)
     return time.perf_counter() - began

@@ -4,8 +4,10 @@ Field: Phi_i, grad_i, dPhi_i/dq_j, sum_j dPhi_i/dq_j . v_j and the forward-mode 
 (field_rate) agree to 1e-12 relative; filter geometry (resolution.nearest_approach): best d2, entry
 time and end d2 agree to 1e-12 relative (infinities exactly).  Near zero, a value is compared
 against the size of the terms it is a sum of (an absolute floor of 1e-12 x that size): numpy's
-SIMD pow differs from the C library's by an ulp now and then, and a sum that cancels keeps that
-ulp of its largest term.
+SIMD pow/sin/cos differ from the C library's by an ulp now and then, and a sum that cancels keeps
+that ulp of its largest term.  The field computes its powers with numpy (compiled.field_forward), so
+it is also checked bit for bit, and whole bundled scenarios fly the same trajectories on both kernels.
+The parallel variants (NFATC_THREADS > 1) are checked bit for bit against the serial kernels.
 """
 
 from __future__ import annotations
@@ -19,10 +21,13 @@ from hypothesis import strategies as st
 
 pytest.importorskip("numba", reason="numba is not installed: nav_core.compiled falls back to numpy, nothing to compare")
 
+import numba  # noqa: E402
+
 from nav_core import NFParams, compiled, evaluate_field_pairs, resolution  # noqa: E402
 from nav_core import field as nf  # noqa: E402
 from nav_core.envelope import RowEnvelope  # noqa: E402
 from nav_core.field import field_at_points  # noqa: E402
+from nav_core.scenario import build_simulation, bundled_scenarios, load_scenario  # noqa: E402
 
 RTOL = 1e-12
 SETTINGS = settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -148,6 +153,26 @@ def test_rates_match_numpy(world):
     assert_close(rate_got, rate_ref, np.maximum(row_scale(rate_ref), grad_scale), "d/dt grad_i")
 
 
+@SETTINGS
+@given(worlds())
+def test_field_is_bit_identical_to_numpy(world):
+    """The row powers (N^k, D^(-1/k), N^(k-1)) come from numpy, everything else is the reference's
+    arithmetic in the reference's order: the compiled field is numpy's bit for bit (k = 1 .. 8,
+    integer or not), and so are its rates."""
+    got, ref = both(world)
+    params = world["params"]
+    vjx, vjy = world["vj"]
+    pairs = {"Phi": (got.phi, ref.phi), "grad": (got.grad, ref.grad), "dPhi_i/dq_j": (got.grad_other, ref.grad_other),
+             "other rate": (got.other_rate(vjx, vjy), ref.other_rate(vjx, vjy)),
+             "rate": (nf.field_rate(got, params, *world["v"], *world["dv"]),
+                      nf.field_rate_numpy(ref, params, *world["v"], *world["dv"]))}
+    for name in ("G", "dGx", "dGy", "beta", "gamma", "f", "df", "N", "A", "D", "D_pow_m1", "a_N", "a_A", "a_G",
+                 "a_beta"):
+        pairs[name] = (getattr(got.primal, name), np.asarray(getattr(ref.primal, name), dtype=np.float64))
+    for name, (g, r) in pairs.items():
+        assert np.array_equal(g, r, equal_nan=True), (name, np.flatnonzero(g != r)[:5])
+
+
 def test_empty_world_and_no_pairs():
     params = NFParams(workspace_radius=20.0, sensing_radius=3.0)
     e = np.zeros(0)
@@ -209,6 +234,8 @@ def test_unsorted_pairs_fall_back_to_numpy(monkeypatch):
     args = (q[:, 0].copy(), q[:, 1].copy(), np.zeros(30), np.zeros(30), np.full(30, 0.3), o, pairs.slot[order],
             pairs.width, delta[:, 0].copy(), delta[:, 1].copy(), np.full(pairs.size, 0.6), params)
     assert compiled.field_forward(*args[:7], *args[8:-1], params) is None
+    with _threads():
+        assert compiled.field_forward(*args[:7], *args[8:-1], params, parallel=True) is None
     got = nf.field_kernel_xy(*args)
     assert isinstance(got.primal, nf._Primal)                   # the numpy kernel handled it
     assert_close(got.phi, nf.field_kernel_xy_numpy(*args).phi, 0.0, "Phi")
@@ -631,12 +658,275 @@ def _sector_run(monkeypatch, kernel: str, field_kernel: str | None = None, steps
 def test_engine_filter_runs_alike_on_both_kernels(monkeypatch):
     """300 steps of a three-class sector, envelope law: the filter on numba (nearest_approach and the
     fused reduce_violations) flies exactly the numpy trajectories.  The field is held on numpy in both
-    runs: on AVX-512 machines numpy's SIMD pow differs from libm's by an ulp in ~5 % of values, and the
-    closed loop amplifies that ulp of grad Phi to 1e-9 within ~240 steps and 0.03 by step 300
-    (test_engine_runs_alike_on_both_kernels keeps to 40 steps of the paper law)."""
+    runs, to check the filter alone (before the compiled field took its powers from numpy, numpy's SIMD
+    pow differed from libm's by an ulp in ~5 % of values on AVX-512 machines, and the closed loop
+    amplified that ulp of grad Phi to 1e-9 within ~240 steps; test_bundled_scenarios_fly_alike_on_both_kernels
+    now flies field and filter together)."""
     a, calls_a = _sector_run(monkeypatch, "numpy", field_kernel="numpy")
     b, calls_b = _sector_run(monkeypatch, "numba", field_kernel="numpy")
     assert calls_a["compiled"] == 0 and calls_a["numpy"] > 100          # the search ran, on numpy
     assert calls_b["numpy"] == 0 and calls_b["compiled"] == calls_a["numpy"]
     assert np.max(np.abs(a - b)) <= 1e-9 * np.max(np.abs(a))
     assert np.array_equal(a, b)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the parallel variants (NFATC_THREADS > 1): bit for bit the serial kernels
+# ---------------------------------------------------------------------------------------------------------
+
+PARALLEL_THREADS = min(2, numba.config.NUMBA_NUM_THREADS)   # 1 on a one-core machine: blocks, no threads
+# fewer examples than SETTINGS: each parallel call launches threads (slow on a loaded machine), and a
+# case only has to reach the block edges, which the tiny blocks of _threads put everywhere
+PARALLEL_SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+class _threads:
+    """NFATC_THREADS and tiny blocks for a block (hypothesis tests cannot take monkeypatch): a few
+    rows or pairs already make many blocks, so the block edges are exercised."""
+
+    def __init__(self, threads: int = PARALLEL_THREADS, rows: int = 3, pairs: int = 5, work: int = 7) -> None:
+        self.values = {"BLOCK_ROWS": rows, "BLOCK_PAIRS": pairs, "BLOCK_WORK": work, "PARALLEL_MIN_ROWS": 0}
+        self.threads = threads
+
+    def __enter__(self):
+        self.saved_env = os.environ.get(compiled.THREADS_ENV)
+        self.saved = {name: getattr(compiled, name) for name in self.values}
+        os.environ[compiled.THREADS_ENV] = str(self.threads)
+        for name, value in self.values.items():
+            setattr(compiled, name, value)
+
+    def __exit__(self, *exc):
+        for name, value in self.saved.items():
+            setattr(compiled, name, value)
+        if self.saved_env is None:
+            os.environ.pop(compiled.THREADS_ENV, None)
+        else:
+            os.environ[compiled.THREADS_ENV] = self.saved_env
+
+
+def test_thread_selection(monkeypatch):
+    monkeypatch.setenv(compiled.KERNEL_ENV, "numba")
+    limit = numba.config.NUMBA_NUM_THREADS
+    for value, expected in (("", 1), ("1", 1), (" 1 ", 1), ("0", limit), ("auto", limit), ("AUTO", limit),
+                            (str(limit), limit)):
+        monkeypatch.setenv(compiled.THREADS_ENV, value)
+        assert compiled.thread_count() == expected, value
+    monkeypatch.delenv(compiled.THREADS_ENV)
+    assert compiled.thread_count() == 1
+    for bad in ("-1", "two", "1.5", "2 threads", str(limit + 1)):
+        monkeypatch.setenv(compiled.THREADS_ENV, bad)
+        with pytest.raises(ValueError, match="NFATC_THREADS"):
+            compiled.thread_count()
+        with pytest.raises(ValueError, match="NFATC_THREADS"):
+            compiled.use_compiled()              # checked when the compiled kernels are selected
+    monkeypatch.setenv(compiled.KERNEL_ENV, "numpy")
+    assert compiled.use_compiled() is False      # the numpy kernels take no threads
+
+
+def _variants(call):
+    """call(parallel) serial, then with the parallel drivers forced over tiny blocks."""
+    serial = call(False)
+    with _threads():
+        parallel = call(True)
+    return serial, parallel
+
+
+def _assert_identical(a, b, what):
+    assert type(a) is type(b), what
+    if isinstance(a, dict):
+        for key in a:
+            if isinstance(a[key], np.ndarray):
+                _assert_identical(a[key], b[key], f"{what}[{key}]")
+    elif isinstance(a, tuple):
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_identical(x, y, f"{what}[{i}]")
+    elif isinstance(a, np.ndarray):
+        assert a.dtype == b.dtype and a.shape == b.shape, what
+        assert np.array_equal(a, b, equal_nan=True), (what, np.flatnonzero(~((a == b) | (a != a) & (b != b)))[:5])
+    else:
+        for name in VIOLATION_FIELDS:
+            _assert_identical(getattr(a, name), getattr(b, name), f"{what}.{name}")
+
+
+@PARALLEL_SETTINGS
+@given(worlds())
+def test_parallel_field_is_bit_identical(world):
+    args, params = world["args"], world["params"]
+    vjx, vjy = world["vj"]
+
+    def run(parallel):
+        forward = compiled.field_forward(*args[:7], *args[8:], params, dist2=world["dist2"], parallel=parallel)
+        return (forward, compiled.other_rate(forward, vjx, vjy, parallel=parallel),
+                compiled.field_rate(forward, params, *world["v"], *world["dv"], parallel=parallel))
+
+    serial, parallel = _variants(run)
+    _assert_identical(serial, parallel, "field")
+
+
+@PARALLEL_SETTINGS
+@given(encounters())
+def test_parallel_nearest_approach_is_bit_identical(case):
+    serial, parallel = _variants(lambda p: compiled.nearest_approach(*case, parallel=p))
+    _assert_identical(serial, parallel, "nearest_approach")
+
+
+@PARALLEL_SETTINGS
+@given(violation_cases())
+def test_parallel_reduce_violations_is_bit_identical(case):
+    with np.errstate(invalid="ignore", divide="ignore"):
+        serial, parallel = _variants(lambda p: compiled.reduce_violations(*case, parallel=p))
+    _assert_identical(serial, parallel, "reduce_violations")
+
+
+def test_parallel_long_runs_and_big_blocks():
+    """Rows longer than a block of pairs, and the default block sizes on a world of many blocks."""
+    rng = np.random.default_rng(8)
+    case = _long_rows_case(rng, np.array([1, 7, 8, 9, 17, 129, 300, 1]), 12)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        serial, parallel = _variants(lambda p: compiled.reduce_violations(*case, parallel=p))
+    _assert_identical(serial, parallel, "reduce_violations")
+    q = rng.uniform(-60, 60, (3000, 2))
+    params = NFParams(workspace_radius=100.0, sensing_radius=4.0)
+    res = evaluate_field_pairs(q, np.full(3000, 0.3), np.ones(3000, dtype=np.int64), np.zeros((3000, 2)), params)
+    pairs = res.pairs
+    delta = q[pairs.owner] - q[pairs.other]
+    args = (q[:, 0].copy(), q[:, 1].copy(), np.zeros(3000), np.zeros(3000), np.full(3000, 0.3), pairs.owner,
+            pairs.slot, delta[:, 0].copy(), delta[:, 1].copy(), np.full(pairs.size, 0.6), params)
+    assert pairs.size > 4 * compiled.BLOCK_PAIRS and 3000 > 4 * compiled.BLOCK_ROWS
+    serial = compiled.field_forward(*args, parallel=False)
+    calls = []
+    driver = compiled._field_forward_par
+    with _threads(rows=compiled.BLOCK_ROWS, pairs=compiled.BLOCK_PAIRS, work=compiled.BLOCK_WORK):
+        compiled._field_forward_par = lambda *a: calls.append(1) or driver(*a)
+        try:
+            compiled.PARALLEL_MIN_ROWS = 3001                    # (_threads restores it)
+            compiled.field_forward(*args)                        # 3000 rows: below the minimum, serial
+            assert not calls
+            compiled.PARALLEL_MIN_ROWS = 3000
+            parallel = compiled.field_forward(*args)             # chosen by NFATC_THREADS and the size
+            assert calls == [1]
+        finally:
+            compiled._field_forward_par = driver
+    _assert_identical(serial, parallel, "field")
+
+
+needs_two_threads = pytest.mark.skipif(PARALLEL_THREADS < 2, reason="one core: NFATC_THREADS > 1 is refused")
+
+
+@needs_two_threads
+def test_warm_up_compiles_the_parallel_variant(monkeypatch):
+    monkeypatch.setenv(compiled.KERNEL_ENV, "numba")
+    monkeypatch.setenv(compiled.THREADS_ENV, str(PARALLEL_THREADS))
+    assert compiled.warm_up() > 0.0
+    # the drivers the wrappers call (_row_runs_par and _own_velocity_par are linked into them)
+    for name in ("_field_forward_par", "_field_finish_par", "_field_rate_par", "_other_rate_par",
+                 "_nearest_approach_par", "_reduce_violations_par"):
+        assert getattr(compiled, name).signatures, name          # compiled (or loaded from the cache)
+    monkeypatch.setenv(compiled.KERNEL_ENV, "numpy")
+    assert compiled.warm_up() == 0.0
+
+
+@needs_two_threads
+@pytest.mark.parametrize("law", ["envelope", "paper"])
+def test_engine_runs_alike_on_parallel_kernels(monkeypatch, law):
+    """A sector of 40 three-class aircraft, 80 steps with NFATC_THREADS > 1 and small blocks: the
+    parallel drivers run (the envelope law: field and filter; the paper's law: field and its rates),
+    and the trajectories are the serial kernels' bit for bit."""
+    from nav_core import generator
+
+    drivers = ("_field_forward_par", "_nearest_approach_par", "_reduce_violations_par") if law == "envelope" else \
+        ("_field_forward_par", "_field_rate_par", "_other_rate_par")
+
+    def fly(threads: int):
+        monkeypatch.setenv(compiled.KERNEL_ENV, "numba")
+        monkeypatch.setenv(compiled.THREADS_ENV, str(threads))
+        for name, value in (("BLOCK_ROWS", 8), ("BLOCK_PAIRS", 16), ("BLOCK_WORK", 128), ("PARALLEL_MIN_ROWS", 0)):
+            monkeypatch.setattr(compiled, name, value)
+        calls = dict.fromkeys(drivers, 0)
+
+        def counted(name, function):
+            def wrapper(*args):
+                calls[name] += 1
+                return function(*args)
+            return wrapper
+
+        for name in calls:
+            monkeypatch.setattr(compiled, name, counted(name, getattr(compiled, name)))
+        scenario = generator.random_sector(40, seed=1, priorities=(1, 2, 3))
+        scenario = scenario.model_copy(update={"controller": scenario.controller.model_copy(update={"law": law})})
+        sim = build_simulation(scenario)
+        assert sim.config.guard.law == law
+        for _ in range(80):
+            sim.step()
+        monkeypatch.undo()
+        return np.stack([sim.world.position[:, 0], sim.world.position[:, 1], sim.world.heading, sim.world.speed]), calls
+
+    serial, calls_serial = fly(1)
+    parallel, calls_parallel = fly(PARALLEL_THREADS)
+    assert not any(calls_serial.values())
+    assert all(calls_parallel.values()), calls_parallel
+    assert np.array_equal(serial, parallel)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# whole bundled scenarios, numpy against numba
+# ---------------------------------------------------------------------------------------------------------
+
+SCENARIO_STEPS = 600
+TRAJECTORY_RTOL = 1e-9
+# every bundled scenario as written (envelope law for the aircraft, the paper's law for the unicycles),
+# and the dense sector and the emergency scene under the paper's law (the chaotic scenes: before the
+# field took its powers from numpy they drifted past 1e-9 within 150-300 steps)
+SCENARIO_CASES = [(name, None) for name in sorted(bundled_scenarios())] + [("sector_random_50", "paper"),
+                                                                           ("emergency_reassign", "paper")]
+
+
+def _fly_scenario(monkeypatch, kernel: str, name: str, law: str | None, steps: int):
+    """Positions, headings, speeds after every step of ``steps`` steps of a bundled scenario flown with
+    NFATC_KERNEL=kernel (one thread), the sector size R_w, and how often each field kernel ran."""
+    monkeypatch.setenv("NFATC_KERNEL", kernel)
+    monkeypatch.delenv("NFATC_THREADS", raising=False)
+    calls = {"numpy": 0, "compiled": 0}
+
+    def counted(which, function):
+        def wrapper(*args, **kwargs):
+            out = function(*args, **kwargs)
+            calls[which] += out is not None
+            return out
+        return wrapper
+
+    monkeypatch.setattr(nf, "field_kernel_xy_numpy", counted("numpy", nf.field_kernel_xy_numpy))
+    monkeypatch.setattr(compiled, "field_forward", counted("compiled", compiled.field_forward))
+    scenario = load_scenario(name)
+    if law is not None:
+        scenario = scenario.model_copy(update={"controller": scenario.controller.model_copy(update={"law": law})})
+    sim = build_simulation(scenario)
+    assert sim.config.guard.law == (law or scenario.controller.law)
+    track = []
+    for _ in range(steps):
+        sim.step()
+        w = sim.world
+        track.append((w.position.copy(), w.heading.copy(), w.speed.copy()))
+    monkeypatch.undo()
+    return track, sim.config.params.workspace_radius, calls
+
+
+@pytest.mark.parametrize("name,law", SCENARIO_CASES, ids=[f"{n}-{law or 'as-written'}" for n, law in SCENARIO_CASES])
+def test_bundled_scenarios_fly_alike_on_both_kernels(monkeypatch, name, law):
+    """SCENARIO_STEPS steps on numpy and on numba (field and filter): positions within 1e-9 of the
+    sector size R_w, headings within 1e-9 rad, speeds within 1e-9 of the largest speed flown, at every
+    step (they agree bit for bit on an AVX-512 machine; the tolerance leaves room for a C library whose
+    sin/cos differ from numpy's in the filter)."""
+    ref, R_w, calls_ref = _fly_scenario(monkeypatch, "numpy", name, law, SCENARIO_STEPS)
+    got, _, calls_got = _fly_scenario(monkeypatch, "numba", name, law, SCENARIO_STEPS)
+    assert calls_ref["compiled"] == 0 and calls_ref["numpy"] > 0                 # each ran its own field kernel
+    assert calls_got["compiled"] > 0 and calls_got["numpy"] == 0
+    speed_scale = max(float(np.max(np.abs(s), initial=0.0)) for _, _, s in ref) or 1.0
+    for step, ((q0, h0, s0), (q1, h1, s1)) in enumerate(zip(ref, got), start=1):
+        assert q0.shape == q1.shape, (step, "the aircraft in flight differ")
+        errors = {"position": float(np.max(np.abs(q1 - q0), initial=0.0)) / R_w,
+                  "heading": float(np.max(np.abs(np.angle(np.exp(1j * (h1 - h0)))), initial=0.0)),
+                  "speed": float(np.max(np.abs(s1 - s0), initial=0.0)) / speed_scale}
+        for what, err in errors.items():
+            assert err <= TRAJECTORY_RTOL, (f"{name} ({law or 'as written'}): {what} differs by {err:.3g} "
+                                            f"(relative) at step {step} of {SCENARIO_STEPS}")
