@@ -58,7 +58,7 @@ from .errors import (ConflictError, FieldError, InjectedFault, NotFoundError, Se
 from .event_log import EVENT_CAPACITY, EventLog
 from .models import MAX_STEP_COUNT, AircraftPatch, SimulationPatch
 from .pacing import Pacer, RunnerStats, StepMeter  # noqa: F401
-from .run_store import RunRecorder, RunStore
+from .run_store import RunRecorder, RunStore, StoreError
 from .snapshot import Snapshot, build_snapshot, patch_snapshot
 
 logger = logging.getLogger("nfatc.service")
@@ -306,7 +306,11 @@ class SimulationService:
 
     def _write_checkpoint(self) -> None:
         if self._recorder is not None:
-            self._recorder.checkpoint(self._sim)
+            try:
+                self._recorder.checkpoint(self._sim)
+            except StoreError as error:         # e.g. a runner that outlived close(): the run is already stopped
+                logger.error("run store: %s", error)
+                self._store_error = f"{type(error).__name__}: {error}"
 
     def _flush_store(self, records_only: bool = False) -> None:
         """Wait until everything recorded so far is committed (after a command: it is acknowledged;
@@ -446,7 +450,7 @@ class SimulationService:
         step_s = time.perf_counter() - started
         with self._lock:
             self._in_flight = None
-            if self._sim is not base:               # loaded or reset meanwhile: the step is void
+            if self._sim is not base or self._stop.is_set():   # loaded, reset or stopping meanwhile: void
                 return False
             if error is None and self._fault_countdown is not None:
                 self._fault_countdown -= 1

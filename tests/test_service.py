@@ -328,6 +328,34 @@ def test_a_replayed_command_that_no_longer_applies_is_logged_void(running_servic
         service.aircraft_detail("A5")["status"] != "active"
 
 
+def test_a_step_in_flight_when_the_service_closes_is_void(tmp_path: Path, monkeypatch) -> None:
+    """close() does not wait for a long step: the step ends void and never writes to the closed store."""
+    crashes = []
+    monkeypatch.setattr(threading, "excepthook", lambda args: crashes.append(args.exc_value))
+    service = SimulationService(load_scenario("stream_crossing"), speed=None, store=RunStore(tmp_path / "runs.sqlite"))
+    release, inside = threading.Event(), threading.Event()
+
+    def long_step(sim) -> None:
+        inside.set()
+        release.wait(10)
+    service.start_runner()
+    wait_for(lambda: service.snapshot().step > 2)
+    service.before_step = long_step
+    assert inside.wait(5)
+    runner = service._thread
+    at = service.snapshot().step
+    service.stop_runner(timeout=0.2)                                # gives up waiting: the step is still running
+    service.close()
+    release.set()
+    runner.join(10)
+    assert not runner.is_alive() and crashes == [] and service.snapshot().step == at
+    reopened = RunStore(tmp_path / "runs.sqlite")
+    try:
+        assert reopened.latest_run().status == "stopped"
+    finally:
+        reopened.close()
+
+
 def test_a_step_the_runner_does_not_take_in_time_is_dropped(running_service: SimulationService) -> None:
     service = running_service
     release = threading.Event()
