@@ -283,11 +283,13 @@ class SimulationService:
         self._recorder = RunRecorder(self.store, self._run_id, self._sim)
 
     def _checkpoint_after_command(self, stepping: bool) -> None:
-        """A checkpoint that includes an operator's change (lock held).  With a runner alive it is
-        coalesced: written after the step in progress (which replays the change) or at the runner's
-        next look at the clock, so a burst of commands costs one checkpoint, not one each (at 10k
-        aircraft a checkpoint is ~100 ms of the store writer's time).  Without a runner: now."""
-        if stepping or self._runner_alive:
+        """A checkpoint that includes an operator's change (lock held).  Paused (or with no runner) it is
+        written now, so the acknowledged change survives a kill -9.  While the runner plays it is
+        coalesced: written after the step in progress (which replays the change), at most once every
+        COMMAND_CHECKPOINT_INTERVAL s, so a burst of commands costs one checkpoint, not one each (at
+        10k aircraft a checkpoint is ~100 ms of the store writer's time); a kill -9 within that
+        interval resumes from the checkpoint before the change (its audit row is kept)."""
+        if stepping or (self._runner_alive and self._running):
             self._checkpoint_due = True
         else:
             self._checkpoint_now()
