@@ -325,7 +325,7 @@ def field_rate_numpy(result: FieldResult, params: NFParams, vx: np.ndarray, vy: 
     The numpy reference of field_rate (needs a result of field_kernel_xy_numpy)."""
     p = result.primal
     rows = p.px.shape[0]
-    k, X, Y, R_w = params.k, params.coop_threshold, params.coop_max, params.workspace_radius
+    k, X, Y = params.k, params.coop_threshold, params.coop_max
     owner = p.owner
 
     # pairs: x' = 2 (q_i - q_j).(q_i - q_j)' / (R_s^2 - r_ij^2), g' = L'(x) x'

@@ -22,11 +22,6 @@ JSON = {"content-type": "application/json"}
 
 
 @pytest.fixture()
-def service() -> SimulationService:
-    return SimulationService(load_scenario("stream_crossing"), paused=True)
-
-
-@pytest.fixture()
 def client(service: SimulationService) -> TestClient:
     return TestClient(create_app(service, viewer_port=8123))
 

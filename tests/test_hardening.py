@@ -26,16 +26,6 @@ from server.service import RUNNER_RESTARTS, SimulationService
 JSON = {"content-type": "application/json"}
 
 
-@pytest.fixture()
-def service() -> SimulationService:
-    return SimulationService(load_scenario("stream_crossing"), paused=True)
-
-
-@pytest.fixture()
-def client(service: SimulationService) -> TestClient:
-    return TestClient(create_app(service))
-
-
 def fields_of(response) -> list[str]:
     return [problem["field"] for problem in response.json()["detail"]]
 

@@ -17,7 +17,6 @@ from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 from starlette.testclient import WebSocketDenialResponse
 
-from nav_core.scenario import load_scenario
 from server.api import create_app
 from server.cli import _parser, main
 from server.runtime import TOKEN_ENV, policy_from_args
@@ -31,11 +30,6 @@ WITH_TOKEN = {"x-nfatc-token": TOKEN}
 TEST_HOSTS = ["localhost", "127.0.0.1", "::1", "testserver"]     # TestClient sends Host: testserver
 GOOD_ORIGIN = "http://127.0.0.1:8000"
 EVIL_ORIGIN = "http://evil.example"
-
-
-@pytest.fixture()
-def service() -> SimulationService:
-    return SimulationService(load_scenario("stream_crossing"), paused=True)
 
 
 def guarded_app(service: SimulationService, **changes: Any) -> FastAPI:

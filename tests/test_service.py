@@ -30,11 +30,6 @@ def wait_for(condition: Callable[[], bool], timeout: float = 20.0) -> None:
 
 
 @pytest.fixture()
-def service() -> SimulationService:
-    return SimulationService(load_scenario("stream_crossing"), paused=True)
-
-
-@pytest.fixture()
 def running_service():
     service = SimulationService(load_scenario("stream_crossing"), speed=None)
     service.start_runner()

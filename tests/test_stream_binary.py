@@ -39,16 +39,6 @@ JSON_KEYS = {"type", "version", "step", "time", "running", "scenario", "callsign
 DETAIL_KEYS = {"phi", "time_left", "counts", "complete", "dt", "metrics"}
 
 
-@pytest.fixture()
-def service() -> SimulationService:
-    return SimulationService(load_scenario("stream_crossing"), paused=True)
-
-
-@pytest.fixture()
-def client(service: SimulationService) -> TestClient:
-    return TestClient(create_app(service))
-
-
 BASE = SimulationService(load_scenario("stream_crossing"), paused=True).snapshot()
 
 
