@@ -1149,6 +1149,36 @@ def _own_2d(a: Any, shape: tuple[int, int]) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(a, shape))
 
 
+
+def _own_columns(own: tuple) -> tuple[list[np.ndarray], tuple[int, ...]]:
+    """The own path of resolution._own_path as nine contiguous (rows, K) float64 columns, and (rows, K)."""
+    t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end = own
+    parts = (t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end)
+    shape = np.broadcast_shapes(*(np.shape(a) for a in parts))
+    if len(shape) != 2:
+        raise ValueError(f"own path arrays must broadcast to (rows, candidates), not {shape}")
+    return [_own_2d(a, shape) for a in parts], shape
+
+
+def _reciprocal_columns(reciprocal: np.ndarray | None, velocity: tuple[np.ndarray, np.ndarray] | None
+                        ) -> tuple[np.ndarray, bool, np.ndarray, np.ndarray]:
+    """(twice, has_twice, vel_x, vel_y) for the kernels: the pairs planned for half each, and the rows'
+    present velocity they need (empty arrays when no pair is)."""
+    has_twice = reciprocal is not None and bool(np.any(reciprocal))
+    if not has_twice:
+        return np.zeros(0, dtype=np.bool_), False, _EMPTY, _EMPTY
+    if velocity is None:
+        raise ValueError("reciprocal pairs need the rows' present velocity")
+    return np.ascontiguousarray(reciprocal, dtype=np.bool_), True, _f64(velocity[0]), _f64(velocity[1])
+
+
+def _turn_columns(threat_turn: tuple | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """(psi_j, speed_j, w_j, has_turn): the threats' present turn for their predicted paths, or empties."""
+    if threat_turn is None:
+        return _EMPTY, _EMPTY, _EMPTY, False
+    psi_j, speed_j, w_j = (_f64(a) for a in threat_turn)
+    return psi_j, speed_j, w_j, True
+
 def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray, vjx: np.ndarray,
                      vjy: np.ndarray, need2: np.ndarray, reciprocal: np.ndarray | None = None,
                      velocity: tuple[np.ndarray, np.ndarray] | None = None,
@@ -1158,22 +1188,9 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
     look-ahead, the time it first drops below sqrt(need2) (inf: never within T), and the squared
     distance at the end of the look-ahead.  Same arguments, same values."""
     ensure_compiled()
-    t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end = own
-    parts = (t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end)
-    shape = np.broadcast_shapes(*(np.shape(a) for a in parts))
-    if len(shape) != 2:
-        raise ValueError(f"own path arrays must broadcast to (rows, candidates), not {shape}")
-    own2 = [_own_2d(a, shape) for a in parts]
-    has_twice = reciprocal is not None and bool(np.any(reciprocal))
-    if has_twice:
-        if velocity is None:
-            raise ValueError("reciprocal pairs need the rows' present velocity")
-        twice = np.ascontiguousarray(reciprocal, dtype=np.bool_)
-        vel_x, vel_y = _f64(velocity[0]), _f64(velocity[1])
-    else:
-        twice, vel_x, vel_y = np.zeros(0, dtype=np.bool_), _EMPTY, _EMPTY
-    has_turn = threat_turn is not None
-    psi_j, speed_j, w_j = (_f64(a) for a in threat_turn) if has_turn else (_EMPTY, _EMPTY, _EMPTY)
+    own2, shape = _own_columns(own)
+    twice, has_twice, vel_x, vel_y = _reciprocal_columns(reciprocal, velocity)
+    psi_j, speed_j, w_j, has_turn = _turn_columns(threat_turn)
     owner = _i64(owner_row)
     K = int(shape[1])
     inputs = (*own2, K, owner, _f64(dx), _f64(dy), _f64(vjx), _f64(vjy), _f64(need2), twice, has_twice, vel_x, vel_y,
@@ -1195,12 +1212,7 @@ def reduce_violations(own: tuple, owner_local: np.ndarray, starts: np.ndarray, d
     are read from nav_core.resolution at every call (a change there is followed)."""
     from . import resolution as res      # resolution imports this module: not at module level
     ensure_compiled()
-    t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end = own
-    parts = (t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end)
-    shape = np.broadcast_shapes(*(np.shape(a) for a in parts))
-    if len(shape) != 2:
-        raise ValueError(f"own path arrays must broadcast to (rows, candidates), not {shape}")
-    own2 = [_own_2d(a, shape) for a in parts]
+    own2, shape = _own_columns(own)
     R, K = int(shape[0]), int(shape[1])
     owner = _i64(owner_local)
     runs = _i64(starts)
@@ -1213,18 +1225,10 @@ def reduce_violations(own: tuple, owner_local: np.ndarray, starts: np.ndarray, d
         raise IndexError(f"owner_local must index the {R} rows of own")
     if P and owner.min() < 0:                 # numpy's negative indices
         owner = np.where(owner < 0, owner + R, owner)
-    has_twice = reciprocal is not None and bool(np.any(reciprocal))
-    if has_twice:
-        if velocity is None:
-            raise ValueError("reciprocal pairs need the rows' present velocity")
-        twice = np.ascontiguousarray(reciprocal, dtype=np.bool_)
-        vel_x, vel_y = _f64(velocity[0]), _f64(velocity[1])
-    else:
-        twice, vel_x, vel_y = np.zeros(0, dtype=np.bool_), _EMPTY, _EMPTY
+    twice, has_twice, vel_x, vel_y = _reciprocal_columns(reciprocal, velocity)
     has_firm = firm is not None
     firm_ = np.ascontiguousarray(firm, dtype=np.bool_) if has_firm else np.zeros(0, dtype=np.bool_)
-    has_turn = threat_turn is not None
-    psi_j, speed_j, w_j = (_f64(a) for a in threat_turn) if has_turn else (_EMPTY, _EMPTY, _EMPTY)
+    psi_j, speed_j, w_j, has_turn = _turn_columns(threat_turn)
     offset = float(res.PENALTY_OFFSET)
     opening = 1.0 - float(res.OPENING_TOLERANCE)
     inputs = (*own2, K, owner, runs, _f64(dx), _f64(dy), _f64(vjx), _f64(vjy), _f64(need), _f64(separation),
