@@ -372,7 +372,8 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     out.conflict[rows[~nominal_ok]] = True
     # a resolution in progress that still keeps separation is held (commitment; no re-plan needed)
     # (every replan_due row re-plans anyway, so a held command is improved now and then)
-    hold = ~nominal_ok & previous_ok & ~(replan_due[rows] if replan_due is not None else False)
+    due = replan_due[rows] if replan_due is not None else np.zeros(rows.size, dtype=bool)
+    hold = ~nominal_ok & previous_ok & ~due
     held = rows[hold]
     out.heading[held] = previous_heading[held]
     out.speed[held] = np.abs(speed[held])

@@ -840,6 +840,9 @@ def test_engine_runs_alike_on_parallel_kernels(monkeypatch, law):
     def fly(threads: int):
         monkeypatch.setenv(compiled.KERNEL_ENV, "numba")
         monkeypatch.setenv(compiled.THREADS_ENV, str(threads))
+        # compile the drivers before they are wrapped below (run alone, this test would otherwise
+        # hand numba the counting wrappers to compile)
+        compiled.ensure_compiled(parallel=threads > 1)
         for name, value in (("BLOCK_ROWS", 8), ("BLOCK_PAIRS", 16), ("BLOCK_WORK", 128), ("PARALLEL_MIN_ROWS", 0)):
             monkeypatch.setattr(compiled, name, value)
         calls = dict.fromkeys(drivers, 0)
@@ -866,6 +869,28 @@ def test_engine_runs_alike_on_parallel_kernels(monkeypatch, law):
     assert not any(calls_serial.values())
     assert all(calls_parallel.values()), calls_parallel
     assert np.array_equal(serial, parallel)
+
+
+@pytest.mark.parametrize("kernel", ["numpy", "numba"])
+def test_the_paper_law_flies_alike_in_any_block_size(monkeypatch, kernel):
+    """The engine evaluates a law engine.BLOCK_ROWS rows at a time; the trajectories do not depend
+    on the block size (the paper's law, 40 three-class aircraft, 40 steps in blocks of 7 rows
+    against one block)."""
+    from nav_core import engine, generator
+
+    monkeypatch.setenv(compiled.KERNEL_ENV, kernel)
+    monkeypatch.setenv(compiled.THREADS_ENV, "1")
+
+    def fly(block_rows: int) -> np.ndarray:
+        monkeypatch.setattr(engine, "BLOCK_ROWS", block_rows)
+        scenario = generator.random_sector(40, seed=2, priorities=(1, 2, 3))
+        scenario = scenario.model_copy(update={"controller": scenario.controller.model_copy(update={"law": "paper"})})
+        sim = build_simulation(scenario)
+        for _ in range(40):
+            sim.step()
+        return np.stack([sim.world.position[:, 0], sim.world.position[:, 1], sim.world.heading, sim.world.speed])
+
+    assert np.array_equal(fly(7), fly(4096))
 
 
 # ---------------------------------------------------------------------------------------------------------
