@@ -168,6 +168,21 @@ def test_speed_changes_stay_inside_the_envelope():
         before = w.speed.copy()
 
 
+def test_the_filter_runs_without_a_replan_schedule():
+    """resolve() called without replan_due (the engine always passes one): a head-on threat is
+    resolved by a conflict-free command, no mask arithmetic on ~False (an IndexError before)."""
+    from nav_core import resolution
+    v = 450 * KT
+    env = _envelope(1)
+    out = resolution.resolve(np.array([0.0]), np.array([v]), env.turn_rate_max(np.array([v])), np.zeros((1, 2)),
+                             np.array([0.0]), np.array([v]), np.array([0.0]), env, np.array([120.0]), np.array([0]),
+                             np.array([-18.0]), np.array([-0.5]), np.array([-v]), np.array([0.0]), np.array([5.0]),
+                             0.15, 24, 200.0, np.array([2.5]), bearing=np.array([0.0]))
+    assert out.conflict[0] and out.feasible[0]
+    assert out.predicted_clearance[0] >= 0.15 * 5.0 - 1e-9
+    assert abs(out.heading[0]) > math.radians(5.0)                 # it turned off the collision course
+
+
 def test_exact_symmetric_encounters_resolve():
     """Eight unicycles on an exact antipodal circle (the paper's saddle), twelve aircraft on one,
     and two aircraft crossing at exactly 90 deg: all arrive, nobody loses separation."""
