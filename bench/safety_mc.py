@@ -4,7 +4,7 @@ The runs go in-process, in parallel over the cores, and are judged by nav_core.m
 
     python bench/safety_mc.py [--quick] [--json OUT] [--law envelope|paper]
                               [--envelope default|tight|legacy|all] [--families a,b,...]
-                              [--runs-scale X] [--workers N]
+                              [--runs-scale X] [--runs A=N,B=M] [--workers N]
 
 Every run is one seeded scenario from nav_core.generator, given a flight envelope (ATC families:
 nav_core.generator.ENVELOPES, i.e. ``default`` = the schema's ATC defaults, ``tight`` = 1.5 deg/s,
@@ -49,7 +49,10 @@ within max(acceleration_max, deceleration_max) + 1e-9.
 Run counts: full mode gives >= 1000 random runs with the default envelope (see FULL_RUNS), sized to
 finish in about 25 min on 2 cores with the costs measured when this was written (COST_S); --quick a
 few runs per family (about 3 min on 2 cores).  --runs-scale multiplies every count (at least one
-run per family).  --json writes {settings, runs: [one record per run], table, checks}.
+run per family); --runs NAME=COUNT,... runs only those families, COUNT seeds each from the family's
+first, e.g. the 240-run A/B set of docs/envelope_controller.md: single60=60,classes3=90,faulty=60,
+emergency=30 (compare two such outputs with bench/compare_mc.py: the noise is large).
+--json writes {settings, runs: [one record per run], table, checks}.
 """
 
 from __future__ import annotations
@@ -247,20 +250,37 @@ def family_names(spec: str | None) -> list[str]:
         expanded = GROUPS.get(part, (part,))
         for name in expanded:
             if name not in FAMILIES:
-                raise SystemExit(f"unknown family {name!r} (known: {', '.join([*FAMILIES, *GROUPS])})")
+                raise ValueError(f"--families: unknown family {name!r} (known: {', '.join([*FAMILIES, *GROUPS])})")
             if name not in names:
                 names.append(name)
     return names
 
 
+def run_counts(spec: str) -> dict[str, int]:
+    """--runs NAME=COUNT,...: the families to run and how many seeds of each (first_seed on)."""
+    counts: dict[str, int] = {}
+    for part in (p.strip() for p in spec.split(",") if p.strip()):
+        name, _, count = part.partition("=")
+        name = name.strip()
+        if name not in FAMILIES:
+            raise ValueError(f"--runs: unknown family {name!r} (known: {', '.join(FAMILIES)})")
+        if not count.strip().isdigit() or int(count) < 1:
+            raise ValueError(f"--runs: {part!r} needs a count >= 1 (NAME=COUNT)")
+        counts[name] = int(count)
+    if not counts:
+        raise ValueError("--runs: give NAME=COUNT,... (e.g. classes3=90,faulty=60)")
+    return counts
+
+
 def plan(names: list[str], envelopes: list[str], law: str, quick: bool,
-         scale: float) -> list[tuple[str, str, str, int]]:
-    """The tasks, costliest families first (better load balance over the pool)."""
+         scale: float, counts: dict[str, int] | None = None) -> list[tuple[str, str, str, int]]:
+    """The tasks, costliest families first (better load balance over the pool); ``counts`` (from
+    --runs) overrides the mode's run count of a family (and is not scaled)."""
     runs = QUICK_RUNS if quick else FULL_RUNS
     tasks = []
     for name in sorted(names, key=lambda n: -COST_S[n]):
         family = FAMILIES[name]
-        count = max(1, round(runs[name] * scale))
+        count = counts[name] if counts and name in counts else max(1, round(runs[name] * scale))
         for envelope in (envelopes if family.units == "atc" else ["default"]):
             tasks += [(name, envelope, law, family.first_seed + k) for k in range(count)]
     return tasks
@@ -438,14 +458,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--families", metavar="A,B",
                         help=f"families to run (default all; 'circle' = {','.join(GROUPS['circle'])})")
     parser.add_argument("--runs-scale", type=float, default=1.0, metavar="X", help="multiply every run count")
+    parser.add_argument("--runs", metavar="A=N,B=M",
+                        help="only these families, N seeds each from the family's first (for paired A/B runs "
+                             "compared with bench/compare_mc.py)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
     args = parser.parse_args(argv)
     if not args.runs_scale > 0:
         parser.error("--runs-scale must be > 0")
 
-    names = family_names(args.families)
+    try:
+        counts = run_counts(args.runs) if args.runs else None
+        names = list(counts) if counts else family_names(args.families)
+    except ValueError as exc:
+        parser.error(str(exc))
     envelopes = list(ENVELOPE_ORDER) if args.envelope == "all" else [args.envelope]
-    tasks = plan(names, envelopes, args.law, args.quick, args.runs_scale)
+    tasks = plan(names, envelopes, args.law, args.quick, args.runs_scale, counts)
     workers = max(1, min(args.workers, len(tasks)))
     estimate = sum(COST_S[t[0]] for t in tasks)
     began = time.perf_counter()
