@@ -96,12 +96,13 @@ def compare(pairs: list[tuple[dict, dict]], families: list[str] | None = None) -
 
 def format_rows(rows: list[dict[str, Any]]) -> str:
     """A text table: per quantity before -> after, difference +- SE, z and whether |z| >= 2."""
-    header = f"{'family':12s} {'runs':>5s}"
+    width = max([len("family"), *(len(row["family"]) for row in rows)])
+    header = f"{'family':{width}s} {'runs':>5s}"
     for name in QUANTITIES:
         header += f" | {name + ' before->after':>22s} {'diff':>6s} {'+-SE':>6s} {'z':>5s} {'>2SE':>4s}"
     lines = [header, "-" * len(header)]
     for row in rows:
-        line = f"{row['family']:12s} {row['runs']:5d}"
+        line = f"{row['family']:{width}s} {row['runs']:5d}"
         for name in QUANTITIES:
             d = row[name]
             flag = "yes" if abs(d["z"]) >= SIGNIFICANT_Z else "no"
