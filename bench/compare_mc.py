@@ -70,9 +70,12 @@ def paired_difference(before: np.ndarray, after: np.ndarray) -> dict[str, float]
     """Totals, their difference and its standard error (sd of the per-run differences x sqrt(n))."""
     n = before.size
     diff = after - before
-    se = float(np.std(diff, ddof=1) * math.sqrt(n)) if n > 1 else math.nan
     total = float(diff.sum())
-    z = total / se if se > 0 else (0.0 if total == 0 else math.copysign(math.inf, total))
+    if n < 2:                          # one run: no spread to judge by
+        se = z = math.nan
+    else:
+        se = float(np.std(diff, ddof=1) * math.sqrt(n))
+        z = total / se if se > 0 else (0.0 if total == 0 else math.copysign(math.inf, total))
     return {"before": float(before.sum()), "after": float(after.sum()), "diff": total, "se": se, "z": z,
             "changed": int(np.count_nonzero(diff))}
 

@@ -53,6 +53,10 @@ def test_the_standard_error_is_that_of_the_paired_differences():
     plus_one = [_record("f", s, int(v) + 1) for s, v in enumerate(base)]
     shifted = compare_mc.compare(compare_mc.pair_runs(before, plus_one)[0])[-1]
     assert shifted["onsets"]["diff"] == 50 and shifted["onsets"]["z"] == math.inf
+    # a single run has no spread: no standard error, no verdict
+    one = compare_mc.compare(compare_mc.pair_runs(before[:1], plus_one[:1])[0])[-1]
+    assert one["onsets"]["diff"] == 1 and math.isnan(one["onsets"]["se"]) and math.isnan(one["onsets"]["z"])
+    assert " no" in compare_mc.format_rows([one]).splitlines()[-1]
 
 
 def test_the_cli_prints_the_table_and_refuses_bad_input(tmp_path, capsys):
