@@ -97,6 +97,73 @@ def compare(pairs: list[tuple[dict, dict]], families: list[str] | None = None) -
     return rows
 
 
+def paired_mean(before: list[float], after: list[float]) -> dict[str, float]:
+    """Means of per-run values and the standard error of their mean difference (sd / sqrt(n))."""
+    b, a = np.asarray(before, dtype=float), np.asarray(after, dtype=float)
+    n = b.size
+    diff = float(np.mean(a - b)) if n else math.nan
+    if n < 2:
+        se = z = math.nan
+    else:
+        se = float(np.std(a - b, ddof=1) / math.sqrt(n))
+        z = diff / se if se > 0 else (0.0 if diff == 0 else math.copysign(math.inf, diff))
+    return {"before": float(np.mean(b)) if n else math.nan, "after": float(np.mean(a)) if n else math.nan,
+            "diff": diff, "se": se, "z": z, "runs": n}
+
+
+def compare_classes(pairs: list[tuple[dict, dict]], families: list[str] | None = None) -> list[dict[str, Any]]:
+    """Per family with more than one priority class, per class: the run's mean stretch and progress of
+    that class's aircraft, paired run by run (runs where the class has figures on both sides), and the
+    pair-steps in which right of way gave way (the last resort) per run.  Priority costs show here:
+    a change that makes class 1 help more raises class 1's stretch."""
+    rows: list[dict[str, Any]] = []
+    order: list[str] = []
+    for record, _ in pairs:
+        if record["family"] not in order and (families is None or record["family"] in families):
+            order.append(record["family"])
+    for family in order:
+        chosen = [(a, b) for a, b in pairs if a["family"] == family and "by_class" in a and "by_class" in b]
+        classes = sorted({c for a, b in chosen for c in (*a["by_class"], *b["by_class"])}, key=int)
+        if len(classes) < 2:
+            continue
+        for cls in classes:
+            row: dict[str, Any] = {"family": family, "class": cls}
+            for name in ("stretch", "progress"):
+                b_vals, a_vals = [], []
+                for a, b in chosen:
+                    va, vb = a["by_class"].get(cls, {}).get(name), b["by_class"].get(cls, {}).get(name)
+                    if va and vb:
+                        b_vals.append(float(np.mean(va)))
+                        a_vals.append(float(np.mean(vb)))
+                row[name] = paired_mean(b_vals, a_vals)
+            rows.append(row)
+        gave_way = [(a["metrics"].get("last_resort_pair_steps", 0), b["metrics"].get("last_resort_pair_steps", 0))
+                    for a, b in chosen]
+        rows.append({"family": family, "class": "gave way",
+                     "pair_steps": paired_mean([g[0] for g in gave_way], [g[1] for g in gave_way])})
+    return rows
+
+
+def format_class_rows(rows: list[dict[str, Any]]) -> str:
+    """A text table of compare_classes: per family and class, mean stretch and progress before -> after."""
+    width = max([len("family"), *(len(row["family"]) for row in rows)])
+    header = (f"{'family':{width}s} {'class':>8s} {'runs':>5s} | {'stretch before->after':>21s} {'+-SE':>6s} {'z':>5s}"
+              f" | {'progress before->after':>22s} {'+-SE':>6s} {'z':>5s}")
+    lines = [header, "-" * len(header)]
+    for row in rows:
+        if "pair_steps" in row:
+            d = row["pair_steps"]
+            lines.append(f"{row['family']:{width}s} {row['class']:>8s} {d['runs']:5d} | last-resort pair-steps per run "
+                         f"{d['before']:.1f} -> {d['after']:.1f} ({d['diff']:+.1f} +- {d['se']:.1f}, z {d['z']:+.1f})")
+            continue
+        line = f"{row['family']:{width}s} {row['class']:>8s} {row['stretch']['runs']:5d}"
+        for name, w in (("stretch", 21), ("progress", 22)):
+            d = row[name]
+            line += f" | {d['before']:{w - 12}.4f} -> {d['after']:6.4f} {d['se']:6.4f} {d['z']:+5.1f}"
+        lines.append(line)
+    return "\n".join(lines)
+
+
 def format_rows(rows: list[dict[str, Any]]) -> str:
     """A text table: per quantity before -> after, difference +- SE, z and whether |z| >= 2."""
     width = max([len("family"), *(len(row["family"]) for row in rows)])
@@ -140,6 +207,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(pairs)} paired runs; {left_out} runs of either side without a partner or with an error left out")
     print(format_rows(rows))
     print(f"SE: sd of the per-run differences x sqrt(runs); '>2SE': |diff| >= {SIGNIFICANT_Z:g} SE")
+    class_rows = compare_classes(pairs, families)
+    if class_rows:
+        print()
+        print("per priority class (families with several): mean over runs of each run's mean for the class")
+        print(format_class_rows(class_rows))
+        print("SE: sd of the per-run differences / sqrt(runs)")
     return 0
 
 

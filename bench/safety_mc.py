@@ -224,6 +224,13 @@ def run_one(task: tuple[str, str, str, int]) -> dict[str, Any]:
         progress = [a["progress"] for a in normal if a.get("progress") is not None
                     and (a["arrived"] or a.get("flown_time", 0.0) >= PROGRESS_MIN_FLOWN_TIME)]
         stretch = [a["stretch"] for a in normal if a["arrived"] and a.get("stretch") is not None]
+        by_class: dict[str, dict[str, list[float]]] = {}   # the same figures per priority class (at the end)
+        for a in normal:
+            entry = by_class.setdefault(str(a["priority"]), {"progress": [], "stretch": []})
+            if a.get("progress") is not None and (a["arrived"] or a.get("flown_time", 0.0) >= PROGRESS_MIN_FLOWN_TIME):
+                entry["progress"].append(round(float(a["progress"]), 5))
+            if a["arrived"] and a.get("stretch") is not None:
+                entry["stretch"].append(round(float(a["stretch"]), 5))
         record.update(
             scenario=scenario.name, units=scenario.units, aircraft=len(scenario.aircraft), steps=steps,
             sim_time=float(sim.world.time), duration=float(scenario.duration), cpu_s=cpu, wall_s=wall,
@@ -235,7 +242,7 @@ def run_one(task: tuple[str, str, str, int]) -> dict[str, Any]:
             controlled_steps=int(sum(a.get("controlled_steps", 0) for a in aircraft)),
             metrics=result,
             progress=[round(float(v), 5) for v in progress], stretch=[round(float(v), 5) for v in stretch],
-            judged=judged)
+            by_class=by_class, judged=judged)
     except Exception:   # a bench run must not kill the others
         record["error"] = traceback.format_exc(limit=8)
     return record

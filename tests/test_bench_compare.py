@@ -80,3 +80,34 @@ def test_the_cli_prints_the_table_and_refuses_bad_input(tmp_path, capsys):
     (tmp_path / "fields.json").write_text(json.dumps([{"family": "classes3"}]))
     assert compare_mc.main([str(a), str(tmp_path / "fields.json")]) == 2
     assert "lacks a field" in capsys.readouterr().err
+
+
+def _classed(family: str, seed: int, stretch: dict[str, list[float]], gave_way: int = 0) -> dict:
+    record = _record(family, seed, 0)
+    record["metrics"]["last_resort_pair_steps"] = gave_way
+    record["by_class"] = {c: {"stretch": v, "progress": [1.0 / x for x in v]} for c, v in stretch.items()}
+    return record
+
+
+def test_per_class_figures_pair_run_means_and_skip_single_class_families():
+    before = [_classed("mixed", 1, {"1": [1.0, 1.2], "2": [1.5]}, gave_way=4),
+              _classed("mixed", 2, {"1": [1.1], "2": [1.3, 1.7]}, gave_way=0),
+              _classed("mixed", 3, {"2": [1.4]}),                       # no class-1 arrival: not paired for class 1
+              _classed("one", 1, {"1": [1.0]})]
+    after = [_classed("mixed", 1, {"1": [1.3, 1.5], "2": [1.5]}, gave_way=10),
+             _classed("mixed", 2, {"1": [1.2], "2": [1.5]}, gave_way=2),
+             _classed("mixed", 3, {"1": [1.0], "2": [1.4]}),
+             _classed("one", 1, {"1": [2.0]})]
+    rows = compare_mc.compare_classes(compare_mc.pair_runs(before, after)[0])
+    assert [r["family"] for r in rows] == ["mixed"] * 3           # 'one' has a single class
+    first = rows[0]
+    assert first["class"] == "1" and first["stretch"]["runs"] == 2
+    diffs = np.array([1.4 - 1.1, 1.2 - 1.1])
+    assert first["stretch"]["diff"] == pytest.approx(diffs.mean())
+    assert first["stretch"]["se"] == pytest.approx(np.std(diffs, ddof=1) / math.sqrt(2))
+    assert rows[1]["class"] == "2" and rows[1]["stretch"]["runs"] == 3
+    gave_way = rows[2]["pair_steps"]
+    assert rows[2]["class"] == "gave way" and gave_way["before"] == pytest.approx(4 / 3)
+    assert gave_way["after"] == pytest.approx(4.0)
+    text = compare_mc.format_class_rows(rows)
+    assert "last-resort pair-steps" in text and "mixed" in text
