@@ -120,6 +120,7 @@ class NFInputs:
     at_speed_bound: np.ndarray    # the applied speed sits at an end of the band
     command_heading: np.ndarray   # envelope law: psi_c (NaN for the paper's law)
     conflict: np.ndarray          # envelope law: the nominal command was predicted to lose separation
+    unable: np.ndarray            # envelope law: in conflict, and no conflict-free command was found
 
 
 REPLAN_EVERY = 4    # envelope law: a held resolution is searched afresh every this many steps (staggered by row)
@@ -282,7 +283,8 @@ def _paper_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: P
                     phi_nh=phi_nh, phi_nh_dot=phi_nh_dot, w_law=w_law, w=w,
                     speed_bound=applied.speed_bound & ~parked, turn_bound=applied.turn_bound & ~parked,
                     demand=np.where(parked, 0.0, demand), at_speed_bound=applied.at_speed_bound & ~parked,
-                    command_heading=nan, conflict=np.zeros(rows.shape, dtype=bool))
+                    command_heading=nan, conflict=np.zeros(rows.shape, dtype=bool),
+                    unable=np.zeros(rows.shape, dtype=bool))
 
 
 def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
@@ -355,7 +357,12 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
     rank = effective_priority(world)
     other, owner = pairs.other, pairs.owner
     filter_owner_row, filter_dx, filter_dy, filter_sum = owner_row, dx, dy, radius_sum
-    firm = (rank.take(other) < rank.take(owner)) | (world.mode.take(other) != Mode.NORMAL)   # will not yield
+    # will not yield: a higher class, class 0, or an equal class that reported at its last step that it
+    # found no conflict-free command (World.unable: it cannot get out of the way; equal-class LoS on three
+    # classes 99 -> 25 encounters, single60 onsets 27 -> 12 on paired runs)
+    firm = (rank.take(other) < rank.take(owner)) | (world.mode.take(other) != Mode.NORMAL)
+    if guard.unable_firm:
+        firm = firm | world.unable.take(other)
     if extra is not None and extra.size:
         # the last-resort pairs join the filter (not the field): merged into the owner-sorted order
         order = np.argsort(np.concatenate([owner_row, extra.owner_row]), kind="stable")
@@ -390,7 +397,7 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
                     speed_bound=applied.speed_bound & ~parked, turn_bound=applied.turn_bound & ~parked,
                     demand=np.where(parked, 0.0, np.abs(u_command) / desired),
                     at_speed_bound=applied.at_speed_bound & ~parked, command_heading=plan.heading,
-                    conflict=plan.conflict)
+                    conflict=plan.conflict, unable=plan.conflict & ~plan.feasible)
 
 
 @dataclass
@@ -636,6 +643,9 @@ class Simulation:
             world.max_speed_demand[rows] = np.maximum(world.max_speed_demand[rows], law.demand)
             world.command_heading[rows] = law.command_heading
             world.conflict_steps[rows] += law.conflict
+            world.unable_steps[rows] += law.unable
+            world.unable[:] = False
+            world.unable[rows] = law.unable
 
         self._uncontrolled_inputs(present, u_new, w_new)
         moving = present & ~((world.status == Status.HOLDING) & (world.mode != Mode.NORMAL))
@@ -688,9 +698,16 @@ class Simulation:
         velocities, would come within (1 + margin)(r_i + r_j) in less than last_resort_time s
         (or are inside it already): j has not got out of the way yet.  None when there are none.
         (Predicting j along the heading it has selected instead, its intent, lost separation
-        7x more often on three-class traffic: a selected heading is not yet a flown path.)"""
+        7x more often on three-class traffic: a selected heading is not yet a flown path.)
+
+        Also (GuardParams.unable_time) when j reported at its last step that it had no
+        conflict-free command (World.unable) and they would come within (1 + unable_margin)(r_i + r_j)
+        within unable_time s: j is boxed in, and waiting until it visibly fails to yield is too late
+        for the envelope (three classes: LoS onsets 253 -> 136 on 240 paired runs).  A yielder that
+        can escape never reports, so a plain crossing keeps strict priority."""
         guard, world = self.config.guard, self.world
-        if guard.law != "envelope" or guard.last_resort_time <= 0 or self._last_resort is None:
+        if guard.law != "envelope" or (guard.last_resort_time <= 0 and guard.unable_time <= 0) \
+                or self._last_resort is None:
             return None
         dc = self._last_resort
         near = np.flatnonzero(close.take(dc.pair))
@@ -703,7 +720,15 @@ class Simulation:
         radius_sum = world.radius.take(owner) + world.radius.take(other)
         need = (1.0 + guard.margin) * radius_sum
         _, entry = breach_time(dx, dy, rvx, rvy, np.full(dx.shape, guard.last_resort_time), need * need)
-        imminent = np.flatnonzero(np.isfinite(entry))
+        hit = np.isfinite(entry) & (guard.last_resort_time > 0)
+        reported = np.flatnonzero(world.unable.take(other)) if guard.unable_time > 0 else np.zeros(0, dtype=np.int64)
+        if reported.size:
+            # the unable test: a wider margin over a longer time, only for the pairs whose yielder reported
+            need_unable = (1.0 + guard.unable_margin) * radius_sum.take(reported)
+            _, entry_unable = breach_time(dx.take(reported), dy.take(reported), rvx.take(reported), rvy.take(reported),
+                                          np.full(reported.shape, guard.unable_time), need_unable * need_unable)
+            hit[reported] |= np.isfinite(entry_unable)
+        imminent = np.flatnonzero(hit)
         if imminent.size == 0:
             return None
         return FilterPairs(row_of.take(owner.take(imminent)), other.take(imminent), dx.take(imminent),

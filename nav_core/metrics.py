@@ -209,7 +209,9 @@ def run_metrics(sim: Simulation, units: Units | None = None, figures: FlightFigu
     flown under control, over all aircraft; ``speed_change_p50`` / ``_p99`` / ``_max`` in
     ``speed_change_unit``; ``max_speed_demand``: largest |u_law| / u_d, "inf" if unbounded.
     Priority: ``last_resort_pair_steps``: pair-steps in which an aircraft with right of way also
-    avoided a lower class that had not got out of its way (GuardParams.last_resort_time)."""
+    avoided a lower class that had not got out of its way, or that reported it was boxed in
+    (GuardParams.last_resort_time, unable_time); ``unable_steps``: aircraft-steps in which the envelope
+    law found no conflict-free command (the reports)."""
     w = sim.world
     bound = sim.bound
     figures = flight_figures(sim) if figures is None else figures     # the caller may have them already
@@ -253,6 +255,7 @@ def run_metrics(sim: Simulation, units: Units | None = None, figures: FlightFigu
         "stuck": int(still_flying.sum()),
         "boundary_violations": int(sim.boundary_violations),
         "last_resort_pair_steps": int(sim.last_resort_pairs),
+        "unable_steps": int(w.unable_steps.sum()),
     }
 
 

@@ -146,6 +146,15 @@ class GuardParams:
                    should have yielded has not (the rules of the air: right of way never relieves
                    anyone of avoiding a collision).  Only in the safety filter: the field and its
                    threat sets stay the paper's.  Class 0 never manoeuvres.  0: strict priority
+    unable_time    s; envelope law, the same for a lower class that reported at its last step that it
+                   had no conflict-free command ("unable", as a pilot tells ATC): the aircraft with
+                   right of way avoids it too once, at present velocities, they would come within
+                   (1 + unable_margin)(r_i + r_j) within this time.  Only in the safety filter.
+                   0: never on that report (a plain crossing, where the yielder can escape, keeps
+                   strict priority either way)
+    unable_margin  fraction of r_i + r_j of that test
+    unable_firm    an equal class that reported is treated as a threat that will not yield (it
+                   cannot get out of the way): weighed as a higher class is, band-end speeds searched
     """
 
     law: str = "envelope"
@@ -161,6 +170,9 @@ class GuardParams:
     boost_time: float = 180.0
     boost_aircraft: bool = False
     last_resort_time: float = 0.0
+    unable_time: float = 0.0
+    unable_margin: float = 0.3
+    unable_firm: bool = True
 
     def __post_init__(self) -> None:
         problems = []
@@ -184,6 +196,10 @@ class GuardParams:
             problems.append("stall_progress must be in (0, 1)")
         if not 0 <= self.last_resort_time < math.inf:
             problems.append("last_resort_time must be >= 0 and finite")
+        if not 0 <= self.unable_time < math.inf:
+            problems.append("unable_time must be >= 0 and finite")
+        if not 0 <= self.unable_margin <= 2:
+            problems.append("unable_margin must be in [0, 2]")
         if not self.boost_time > 0:
             problems.append("boost_time must be > 0")
         if problems:

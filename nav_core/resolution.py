@@ -16,12 +16,14 @@ phase ends.  The nearest approach of each phase is exact (closest point of appro
 Responsibility by class comes from the threat sets: a pair is in i's set iff c_j <= c_i, so a
 lower class takes all of the avoidance against a higher one, equal classes both avoid (each as if
 the other held its course; ``reciprocal`` lets each plan for half instead), class 0 avoids nobody.
-A threat that will not yield (a higher class, class 0: ``firm``) weighs more in the violation
-cost than an equal class that also avoids.  Beyond the threat sets, the engine hands the filter
+A threat that will not yield (a higher class, class 0, or an equal class that reported it found
+no conflict-free command: ``firm``) weighs more in the violation cost than an equal class that
+also avoids, and only against such a threat are the band-end speeds searched.  Beyond the threat sets, the engine hands the filter
 (never the field) the last-resort pairs: a lower class that, at present velocities, would breach
 the margin within GuardParams.last_resort_time s has not got out of the way, and the aircraft with
 right of way then avoids it too (the rules of the air; on three-class traffic this cut LoS from
-151 to 9 in 12 runs).
+151 to 9 in 12 runs); and, earlier, a lower class that reported at its last step that this filter
+found it no conflict-free command (``Resolution.feasible`` False, World.unable; GuardParams.unable_time).
 
 Selection.  First the nominal command (and the previous one) is checked against every close
 threat: a nominal that keeps (1 + margin + RETURN_MARGIN)(r_i + r_j) over the look-ahead is flown;

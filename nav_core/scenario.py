@@ -112,6 +112,11 @@ class ControllerSpec(Strict):
     # s; an aircraft with right of way avoids a lower class that has not yielded within this time
     # of a breach (envelope law, filter only); None: 90 s (atc), 0 (unitless); 0: strict priority
     last_resort_time: Annotated[float, Field(ge=0, le=600, allow_inf_nan=False)] | None = None
+    # s; the same for a lower class that reported it had no conflict-free command ("unable"), tested at
+    # (1 + unable_margin)(r_i + r_j); None: 300 s (atc), 0 (unitless); 0: not on that report
+    unable_time: Annotated[float, Field(ge=0, le=1800, allow_inf_nan=False)] | None = None
+    unable_margin: Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] = 0.3
+    unable_firm: bool = True               # an equal class that reported is avoided as one that will not yield
 
 
 Unlimited = Literal["unlimited"]
@@ -466,6 +471,9 @@ def motion_limits(scenario: Scenario) -> MotionLimits:
 
 LAST_RESORT_ATC = 90.0   # s: measured on three-class traffic (bench/safety_mc.py): 0 s 151 LoS in 12 runs,
                          # 60 s 24, 90 s 9; class 1 still flies the most direct paths (stretch 1.09 vs 1.46)
+UNABLE_ATC = 300.0       # s: three classes x 240 paired runs (bench/compare_mc.py), with unable_margin 0.3:
+                         # LoS onsets 253 -> 136 (z -6.3), with unable_firm 83; class-1 stretch within
+                         # 1 SE (docs/envelope_controller.md); 0.15 over 180 s: 231 (z -1.1)
 
 
 def guard_params(scenario: Scenario) -> GuardParams:
@@ -478,7 +486,10 @@ def guard_params(scenario: Scenario) -> GuardParams:
                        boost_time=c.boost_time if c.boost_time is not None else 1.5 * window,
                        boost_aircraft=c.boost_aircraft,
                        last_resort_time=(LAST_RESORT_ATC if scenario.units == "atc" else 0.0)
-                       if c.last_resort_time is None else c.last_resort_time)
+                       if c.last_resort_time is None else c.last_resort_time,
+                       unable_time=(UNABLE_ATC if scenario.units == "atc" else 0.0)
+                       if c.unable_time is None else c.unable_time,
+                       unable_margin=c.unable_margin, unable_firm=c.unable_firm)
 
 
 def step_config(scenario: Scenario) -> StepConfig:

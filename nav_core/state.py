@@ -91,6 +91,8 @@ class World:
     boost_level: np.ndarray     # (N,) in (0, 1): effective class = priority - boost_level while boosted
     command_heading: np.ndarray  # (N,) the envelope law's last commanded heading (NaN: none yet)
     conflict_steps: np.ndarray  # (N,) steps in which the nominal command was predicted to lose separation
+    unable_steps: np.ndarray    # (N,) of those, steps in which no conflict-free command was found
+    unable: np.ndarray          # (N,) bool: the last step found none (the report the last resort reads)
     time: float = 0.0
     step_index: int = 0
 
@@ -126,7 +128,8 @@ ARRAY_FIELDS = tuple(f.name for f in fields(World) if f.name not in ("time", "st
 FLOAT_EXTRA_FIELDS = ("envelope_speed_min", "envelope_speed_max", "envelope_accel", "envelope_decel", "envelope_bank",
                       "path_length", "flown_time", "progress_ref_distance", "progress_ref_time", "boost_until",
                       "boost_level", "command_heading")
-INT_EXTRA_FIELDS = ("controlled_steps", "at_bound_steps", "stall_count", "conflict_steps")
+INT_EXTRA_FIELDS = ("controlled_steps", "at_bound_steps", "stall_count", "conflict_steps", "unable_steps")
+BOOL_EXTRA_FIELDS = ("unable",)
 
 
 def empty_world() -> World:
@@ -139,7 +142,8 @@ def empty_world() -> World:
                  arrival_time=z(0), phi=z(0), limited_steps=z(0, dtype=np.int64),
                  speed_capped_steps=z(0, dtype=np.int64), turn_capped_steps=z(0, dtype=np.int64),
                  max_speed_demand=z(0), min_clearance=z(0), max_deviation=z(0),
-                 **{name: z(0) for name in FLOAT_EXTRA_FIELDS}, **{name: z(0, dtype=np.int64) for name in INT_EXTRA_FIELDS})
+                 **{name: z(0) for name in FLOAT_EXTRA_FIELDS}, **{name: z(0, dtype=np.int64) for name in INT_EXTRA_FIELDS},
+                 **{name: z(0, dtype=bool) for name in BOOL_EXTRA_FIELDS})
 
 
 def make_rows(n: int, *, callsign, position, heading, radius, priority, mode, target, desired_speed,
@@ -172,7 +176,8 @@ def make_rows(n: int, *, callsign, position, heading, radius, priority, mode, ta
         envelope_bank=arr(np.nan if envelope_bank is None else envelope_bank),
         path_length=arr(0.0), flown_time=arr(0.0), controlled_steps=arr(0, np.int64), at_bound_steps=arr(0, np.int64),
         progress_ref_distance=arr(np.nan), progress_ref_time=arr(spawn_time), stall_count=arr(0, np.int64),
-        boost_until=arr(np.nan), boost_level=arr(0.0), command_heading=arr(np.nan), conflict_steps=arr(0, np.int64))
+        boost_until=arr(np.nan), boost_level=arr(0.0), command_heading=arr(np.nan), conflict_steps=arr(0, np.int64),
+        unable_steps=arr(0, np.int64), unable=arr(False, bool))
 
 
 def concat(world: World, rows: World) -> World:

@@ -74,7 +74,7 @@ IDENTITY_FIELDS = [
 INT_METRICS = ("los_controlled", "los_uncontrolled", "encounters_controlled", "encounters_controlled_controlled",
                "encounters_controlled_class0", "encounters_class0_only", "arrivals", "limited_steps",
                "limited_aircraft", "past_bound", "still_flying", "stalled", "boundary_violations",
-               "last_resort_pair_steps")
+               "last_resort_pair_steps", "unable_steps")
 FLOAT_METRICS = ("deepest_intrusion", "min_clearance", "worst_arrival_ratio", "progress_median", "progress_mean",
                  "stretch_median", "stretch_p95", "delay_median", "delay_max", "speed_change_p50",
                  "speed_change_p99", "speed_change_max", "at_bound_share", "max_speed_demand")

@@ -303,6 +303,8 @@ class Metrics(BaseModel):
     boundary_violations: int | None = None
     last_resort_pair_steps: int | None = Field(default=None, description="pair-steps in which an aircraft with right "
                                                "of way also avoided a lower class that had not got out of its way")
+    unable_steps: int | None = Field(default=None, description="aircraft-steps in which the envelope law found no "
+                                     "conflict-free command (the aircraft reported it was boxed in)")
 
 
 class StepCost(BaseModel):

@@ -113,6 +113,7 @@ def summary_rows(result: dict[str, Any], units: Units) -> list[tuple[str, Any]]:
         ("past their time bound, still flying [aircraft]", result["past_bound"]),
         ("boundary violations [onsets]", result["boundary_violations"]),
         ("right of way gave way (last resort) [pair-steps]", result["last_resort_pair_steps"]),
+        ("no conflict-free command found [aircraft-steps]", result["unable_steps"]),
         ("simulated time [s]", _fmt(result["time"], ".1f")),
         ("wall time [s]", _fmt(result.get("wall_time"), ".2f")),
         ("real-time factor [sim s per wall s]", _fmt(result.get("real_time_factor"), ".1f")),

@@ -109,7 +109,7 @@ def test_strict_priority_keeps_the_right_of_way_aircraft_on_its_line():
     and the class-2 one still resolves every crossing of this geometry alone."""
     for angle in (60, 120, 180):
         scenario = _pair(angle, 2)
-        scenario["controller"] = {"last_resort_time": 0}
+        scenario["controller"] = {"last_resort_time": 0, "unable_time": 0}
         sim, m = _run(parse_scenario(scenario))
         assert m["los_controlled"] == 0 and sim.last_resort_pairs == 0
         a = int(np.flatnonzero(sim.world.callsign == "A")[0])
@@ -119,18 +119,74 @@ def test_strict_priority_keeps_the_right_of_way_aircraft_on_its_line():
 @pytest.mark.parametrize("angle", [150, 180])
 def test_the_last_resort_saves_an_encounter_seen_too_late_for_the_yielder_alone(angle):
     """Sensing 15 nm, closing head-on at 900 kt: too late for the class-2 aircraft alone (the
-    sensing check asks 24.7 nm), so strict priority (last_resort_time 0) loses separation; with
-    the default last resort the class-1 aircraft gives way too and nobody does."""
+    sensing check asks 24.7 nm), so strict priority (last_resort_time and unable_time 0) loses
+    separation; with the default last resort the class-1 aircraft gives way too and nobody does."""
     outcomes = {}
     for last_resort in (0, None):
         scenario = _pair(angle, 2)
         scenario["sensing_range"] = 15
         if last_resort is not None:
-            scenario["controller"] = {"last_resort_time": last_resort}
+            scenario["controller"] = {"last_resort_time": last_resort, "unable_time": 0}
         sim, m = _run(parse_scenario(scenario))
         outcomes[last_resort] = (m["los_controlled"], sim.last_resort_pairs, m["arrivals"])
     assert outcomes[0][0] >= 1 and outcomes[0][1] == 0
     assert outcomes[None][0] == 0 and outcomes[None][1] > 0 and outcomes[None][2] == 2
+
+
+def _passing_pair(unable_time: float | None = None) -> dict:
+    """A (class 1) east from the origin, B (class 2) south from (16.49, 8): at present velocities
+    they pass 6.0 nm apart in 98 s, outside the filter's 5.75 nm but inside the unable test's 6.5."""
+    b = dict(callsign="B", x=8.0 + 6.0 * math.sqrt(2.0), y=8.0, heading=180, speed=450, radius=2.5, priority=2,
+             target=dict(x=8.0 + 6.0 * math.sqrt(2.0), y=-60.0), arrival_radius=3, on_arrival="exit")
+    a = dict(callsign="A", x=0.0, y=0.0, heading=90, speed=450, radius=2.5, priority=1,
+             target=dict(x=60.0, y=0.0), arrival_radius=3, on_arrival="exit")
+    data = dict(name="passing", units="atc", sector_radius=80, sensing_range=20, dt=1.0, duration=600,
+                limits=dict(speed_min=180, speed_max=560), aircraft=[a, b])
+    if unable_time is not None:
+        data["controller"] = {"unable_time": unable_time}
+    return data
+
+
+@pytest.mark.parametrize("reported", [False, True])
+def test_a_yielder_that_reports_it_is_boxed_in_gets_help_earlier(reported):
+    """The unable report (GuardParams.unable_time): the last resort's ordinary test (a breach of
+    (1 + margin)(r_i + r_j) within 90 s at present velocities) does not fire on a 6.0-nm pass; once
+    the class-2 aircraft reports that it found no conflict-free command, the class-1 aircraft
+    weighs it too (a 6.5-nm test over 300 s).  Without the report, or with unable_time 0, it does not."""
+    for unable_time, expect in ((None, 1 if reported else 0), (0.0, 0)):
+        sim = build_simulation(parse_scenario(_passing_pair(unable_time)))
+        b = sim.world.index_of("B")
+        sim.world.unable[b] = reported
+        sim.step()
+        assert sim.last_resort_pairs == expect, (unable_time, reported)
+        # the report is the filter's own finding of this step: B can pass behind A, so it has a plan
+        assert not sim.world.unable[b] and sim.world.unable_steps[b] == 0
+
+
+@pytest.mark.parametrize("unable_firm", [True, False])
+def test_an_equal_class_that_reported_it_is_boxed_in_is_avoided_as_one_that_will_not_yield(monkeypatch, unable_firm):
+    """GuardParams.unable_firm: A's filter weighs an equal-class B that reported (World.unable) as a
+    threat that will not yield (the firm flags handed to resolve), and only then."""
+    import nav_core.engine as engine
+    seen = []
+    real_resolve = engine.resolve
+
+    def spy(*args, **kwargs):
+        seen.append(np.array(args[-1], dtype=bool))      # firm: resolve's last positional argument
+        return real_resolve(*args, **kwargs)
+
+    monkeypatch.setattr(engine, "resolve", spy)
+    for reported in (False, True):
+        data = _passing_pair()
+        data["aircraft"][1]["priority"] = 1                  # B (class 2 there) equal to A: both avoid
+        data["controller"] = {"unable_firm": unable_firm}
+        sim = build_simulation(parse_scenario(data))
+        sim.world.unable[sim.world.index_of("B")] = reported
+        seen.clear()
+        sim.step()
+        owner_is_a = sim.last_threat_pairs.owner == sim.world.index_of("A")
+        firm = seen[0][owner_is_a]
+        assert firm.size == 1 and bool(firm[0]) == (reported and unable_firm)
 
 
 @pytest.mark.parametrize("angle", [45, 90, 135, 180])
