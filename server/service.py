@@ -21,7 +21,9 @@ Threading model
       is the first computed with it (``applies_at_step`` says which).  A load or reset during a step
       voids the step; so does a pause (the world stays where the pause found it).  A replayed
       command that no longer applies (its aircraft left the sector in that step) is logged as a
-      ``command_void`` event.
+      ``command_void`` event.  An acknowledged spawn is never voided for what the step changed
+      (another aircraft flying into its spot, a scheduled spawn filling the sector): a contact is
+      then a loss of separation the metrics report.
     * An exception inside a step leaves the live world as it was before the step, pauses the
       simulation, logs an ``error`` event and shows in the status; the last good snapshot stays
       readable.
@@ -929,7 +931,7 @@ class SimulationService:
             if 2 * spec.radius >= R_s:
                 raise FieldError("radius", f"must be < sensing range / 2 ({R_s / 2:g})")
             present = np.flatnonzero(in_world(world))
-            if present.size >= self.max_aircraft:
+            if present.size >= self.max_aircraft and not self._replaying:   # (a scheduled spawn in the step)
                 raise ConflictError("aircraft", f"the sector holds the service's limit of {self.max_aircraft} "
                                     "aircraft (nfatc serve --max-aircraft)")
             if math.hypot(spec.x, spec.y) + spec.radius >= R_w:
@@ -941,7 +943,10 @@ class SimulationService:
                 raise ConflictError("callsign", f"an aircraft {spec.callsign!r} is already in the sector")
             gap = np.hypot(world.position[present, 0] - spec.x, world.position[present, 1] - spec.y) \
                 - world.radius[present] - spec.radius
-            if gap.size and gap.min() < 0:
+            # Replayed on the stepped fork, an acknowledged spawn is never voided for an overlap: the
+            # other aircraft moved into the spot during the step that did not yet know the newcomer,
+            # so the contact is a loss of separation the metrics report, not a refused command.
+            if gap.size and gap.min() < 0 and not self._replaying:
                 other = world.callsign[present[int(np.argmin(gap))]]
                 raise ConflictError("x", f"({spec.x:g}, {spec.y:g}) overlaps {other}")
             self._sim.spawn(aircraft_rows(self._scenario, [spec], spawn_time=world.time), source=source)

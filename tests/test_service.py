@@ -323,6 +323,34 @@ def test_a_replayed_command_that_no_longer_applies_is_logged_void(running_servic
         service.aircraft_detail("A5")["status"] != "active"
 
 
+def test_an_acknowledged_spawn_survives_the_step_in_progress(running_service: SimulationService) -> None:
+    """A spawn acknowledged during a step is kept when that step is adopted, even if another aircraft
+    moved into its spot meanwhile (the step did not know the newcomer): the contact is a reported
+    loss of separation, never a lost aircraft."""
+    service = running_service
+    release, inside = threading.Event(), threading.Event()
+    spot = (3.0, 9.0)
+
+    def moves_in(sim) -> None:                                      # A4 flies into the spot in this step
+        row = sim.world.index_of("A4")
+        sim.world.position[row] = spot
+        inside.set()
+        release.wait(10)
+    wait_for(lambda: service.snapshot().step > 2)
+    service.before_step = moves_in
+    assert inside.wait(5)
+    body = {"callsign": "NEW1", "x": spot[0], "y": spot[1], "heading": 0, "speed": 1.0, "radius": 0.3,
+            "priority": 2, "target": {"x": -3.0, "y": -9.0}}
+    assert service.spawn_aircraft(body)["callsign"] == "NEW1"      # free in the live world: acknowledged
+    at = service.snapshot().step
+    service.before_step = None
+    release.set()
+    wait_for(lambda: service.snapshot().step > at + 1)
+    assert not [e for e in service.events(type="command_void") if e["command"] == "spawn"]
+    assert service.aircraft_detail("NEW1")["status"] == "active"   # still there on the adopted world
+    assert service.remove_aircraft("NEW1")["callsign"] == "NEW1"    # and a DELETE finds it
+
+
 def test_a_step_in_flight_when_the_service_closes_is_void(tmp_path: Path, monkeypatch) -> None:
     """close() does not wait for a long step: the step ends void and never writes to the closed store."""
     crashes = []
