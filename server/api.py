@@ -153,6 +153,7 @@ class StreamEncoder:
                 "heading": snapshot.heading.round(1).tolist(), "speed": snapshot.speed.round(1).tolist(),
                 "priority": snapshot.priority.tolist(), "mode": snapshot.mode.tolist(),
                 "status": snapshot.status.tolist(), "in_los": snapshot.in_los.tolist(),
+                "unable": snapshot.unable.tolist(),
             }, allow_nan=False)
             self._version = snapshot.version
         return self._text
@@ -354,7 +355,7 @@ def _stream_route(app: FastAPI, service: SimulationService) -> None:
 
         A snapshot frame is ``{"type": "snapshot", "version", "step", "time", "running",
         "scenario", "callsign": [...], "x", "y", "heading", "speed", "priority", "mode",
-        "status", "in_los"}`` (one list entry per aircraft, the same order in every list).
+        "status", "in_los", "unable"}`` (one list entry per aircraft, the same order in every list).
         ``format``: ``json`` (every snapshot frame is that JSON text), ``binary`` (every snapshot
         frame is one binary message: a 12-byte prefix ``NFAT``, format version, header length; a
         JSON header with the scalars, the code tables of mode and status and the column layout;

@@ -244,6 +244,10 @@ class AircraftState(BaseModel):
     progress: float | None = Field(default=None, description="mean closure rate toward the fix / desired speed "
                                    "(1 = straight at u_d); null before any controlled flight")
     stretch: float | None = Field(default=None, description="flown / direct length at arrival; null until arrived")
+    unable: bool = Field(default=False, description="in conflict, and its safety filter found no conflict-free "
+                         "command at the last step (the envelope law's 'unable' report)")
+    stall_count: int = Field(default=0, description="times it was found stalled (no progress toward its fix over "
+                             "the stall window)")
     threats: list[str] = Field(description="callsigns in its close threat set (those it yields to)")
     yielding: list[str] = Field(description="callsigns that have it in their close threat set (yield to it)")
 

@@ -597,6 +597,8 @@ class ReplaySource:
             limited_steps=_frozen(np.zeros(n, dtype=np.int64)), bound=nan(), time_left=nan(),
             distance_to_go=_frozen(distance), max_deviation=nan(), path_length=nan(), progress=nan(),
             stretch=nan(), threat_owner=_frozen(np.zeros(0, dtype=np.int64)),
+            # a recording holds positions, not the filter's reports: nobody reads as unable or stalled
+            unable=_frozen(np.zeros(n, dtype=bool)), stall_count=_frozen(np.zeros(n, dtype=np.int64)),
             threat_other=_frozen(np.zeros(0, dtype=np.int64)),
             metrics={"aircraft": n, "in_los": int(sample.in_los.sum())}, counts={}, params=self.params,
             error=self.error, created=time.monotonic(), index=sample.index)

@@ -1134,5 +1134,6 @@ def aircraft_dict(snapshot: Snapshot, row: int, threats: list[str], yielding: li
         "max_deviation": _number(snapshot.max_deviation[row]),
         "path_length": _number(snapshot.path_length[row]), "progress": _number(snapshot.progress[row]),
         "stretch": _number(snapshot.stretch[row]),
+        "unable": bool(snapshot.unable[row]), "stall_count": int(snapshot.stall_count[row]),
         "threats": threats, "yielding": yielding,
     }

@@ -88,6 +88,8 @@ class Snapshot:
     path_length: np.ndarray       # length flown since spawn
     progress: np.ndarray          # mean closure rate toward the fix / u_d (NaN before any controlled flight)
     stretch: np.ndarray           # flown / direct length at arrival (NaN until arrived)
+    unable: np.ndarray            # its safety filter found no conflict-free command at the last step (envelope law)
+    stall_count: np.ndarray       # times it was found stalled (no progress toward its fix over the stall window)
     threat_owner: np.ndarray
     threat_other: np.ndarray
     metrics: dict[str, Any]
@@ -160,7 +162,7 @@ def _counts(world_status: np.ndarray, priority: np.ndarray, mode_code: np.ndarra
 # the per-row arrays of a snapshot, as _row_arrays computes them for any set of world rows
 ROW_FIELDS = ("position", "heading_rad", "heading", "speed", "desired_speed", "priority", "mode", "status",
               "radius", "target", "phi", "limited_steps", "bound", "time_left", "distance_to_go",
-              "max_deviation", "path_length", "progress", "stretch")
+              "max_deviation", "path_length", "progress", "stretch", "unable", "stall_count")
 
 
 def _row_arrays(sim: Simulation, rows: np.ndarray, units: Units, figures: nav_metrics.FlightFigures,
@@ -200,6 +202,7 @@ def _row_arrays(sim: Simulation, rows: np.ndarray, units: Units, figures: nav_me
         "distance_to_go": np.hypot(position[:, 0] - target[:, 0], position[:, 1] - target[:, 1]),
         "max_deviation": pick(world.max_deviation), "path_length": pick(world.path_length),
         "progress": figures.progress.copy(), "stretch": figures.stretch.copy(),
+        "unable": pick(world.unable) & is_controlled, "stall_count": pick(world.stall_count).astype(np.int64),
     }
 
 

@@ -38,6 +38,7 @@ Columns, in this order (n elements each unless said otherwise)::
     priority               <i2   priority class 0..1000
     mode, status           |u1   index into codes.mode / codes.status
     in_los                 |u1   1 = in a loss of separation now
+    unable                 |u1   1 = its safety filter found no conflict-free command at the last step
     phi, time_left         <f4   detail=true only; NaN where the JSON frame says null
     callsign_offsets       <u4   n + 1 byte offsets into callsign_blob (name i is
                                  blob[offsets[i]:offsets[i + 1]]); only when callsigns_included
@@ -220,6 +221,7 @@ class BinaryStreamEncoder:
             columns.add("mode", _codes(snapshot.mode, MODE_CODES), "|u1")
             columns.add("status", _codes(snapshot.status, STATUS_CODES), "|u1")
             columns.add("in_los", snapshot.in_los, "|u1")
+            columns.add("unable", snapshot.unable, "|u1")
             self._base = columns
         if not detail:
             return self._base
@@ -278,7 +280,7 @@ def decode_frame(data: bytes | bytearray | memoryview) -> dict[str, Any]:
 
     ``x``, ``y``, ``heading``, ``speed`` (and ``phi``, ``time_left``) float32; ``priority`` int16;
     ``mode``, ``status`` arrays of names (``mode_code`` / ``status_code``: the uint8 codes);
-    ``in_los`` bool; ``callsign`` an array of str when the frame carries the list, else None (use
+    ``in_los`` and ``unable`` bool (``unable`` all False in a frame without that column); ``callsign`` an array of str when the frame carries the list, else None (use
     :class:`StreamDecoder` to fill it in from an earlier frame of the same connection).  The arrays
     are read-only views into ``data``."""
     header, start = decode_header(data)
@@ -303,6 +305,7 @@ def decode_frame(data: bytes | bytearray | memoryview) -> dict[str, Any]:
         frame[f"{name}_code"] = arrays[name]
         frame[name] = np.asarray(table, dtype=object)[arrays[name]]
     frame["in_los"] = arrays["in_los"].astype(bool)
+    frame["unable"] = arrays["unable"].astype(bool) if "unable" in arrays else np.zeros(n, dtype=bool)
     frame["callsign"] = None
     if header.get("callsigns_included"):
         offsets = arrays["callsign_offsets"].astype(np.int64)

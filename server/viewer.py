@@ -86,7 +86,7 @@ from .viewer_scene import (BOUNDARY_COLOR, CONFLICT_COLOR, LEADER_COLOR, LOS_COL
                            data_block_texts, declutter, display_size, fixed_occupancy, heading_quaternions,
                            label_size_px, legend_html, mesh_colors, nice_length, north_marker_segments,
                            pair_segments, phi_rgb, project, range_ring_radii, ring_mesh, scale_bar_segments,
-                           screen_offset_points, speed_vector_mesh, star_segments, trail_segments)
+                           screen_offset_points, speed_vector_mesh, star_segments, trail_segments, UNABLE_SUFFIX)
 
 log = logging.getLogger(__name__)
 
@@ -1203,7 +1203,9 @@ class ViserViewer:
         order = candidates[np.lexsort((distance, ~related[candidates]))]
         callsigns = np.asarray(snap.callsign).astype(str)[rows]
         tag_chars = np.char.str_len(callsigns)
-        block_chars = np.maximum(tag_chars + 5, 11)
+        unable = getattr(snap, "unable", None)
+        unable = np.zeros(rows.size, dtype=bool) if unable is None else np.asarray(unable, dtype=bool)[rows]
+        block_chars = np.maximum(tag_chars + 5 + len(UNABLE_SUFFIX) * unable, 11)
         lines = 3 if getattr(snap, "altitude", None) is not None else 2
         # the layout is kept (labels just follow their aircraft) while the camera, the selection, the
         # mode and the aircraft shown stay the same, for up to LAYOUT_REUSE_S and LAYOUT_REUSE_PX
@@ -1236,7 +1238,8 @@ class ViserViewer:
             data_block_texts(callsigns[blocks], np.asarray(snap.priority)[block_rows],
                              np.asarray(snap.mode)[block_rows], np.asarray(snap.speed)[block_rows],
                              np.asarray(snap.heading)[block_rows], str(getattr(snap, "speed_unit", "")),
-                             None if altitude is None else np.asarray(altitude)[block_rows]),
+                             None if altitude is None else np.asarray(altitude)[block_rows],
+                             unable[blocks]),
             callsigns[tags]]) if blocks.size + tags.size else np.zeros(0, dtype=str)
         chosen = np.concatenate([blocks, tags])
         left = np.concatenate([b_left, t_left])

@@ -544,11 +544,16 @@ def _rank_in(order: np.ndarray, members: np.ndarray) -> np.ndarray:
     return position[members]
 
 
+UNABLE_SUFFIX = " UNABLE"        # a data block's mark of an aircraft that reported no conflict-free command
+
+
 def data_block_texts(callsign: np.ndarray, priority: np.ndarray, mode: np.ndarray, speed: np.ndarray,
-                     heading: np.ndarray, speed_unit: str, altitude: np.ndarray | None = None) -> np.ndarray:
+                     heading: np.ndarray, speed_unit: str, altitude: np.ndarray | None = None,
+                     unable: np.ndarray | None = None) -> np.ndarray:
     """The text of full data blocks, one per aircraft given (numpy string operations, no Python
-    loop): line 1 callsign and class (or EMRG / FLTY / OBST for class 0), line 2 speed and heading,
-    line 3 the altitude when the snapshot has one."""
+    loop): line 1 callsign and class (or EMRG / FLTY / OBST for class 0), then UNABLE where its
+    safety filter found no conflict-free command (``unable``), line 2 speed and heading, line 3 the
+    altitude when the snapshot has one."""
     callsign = np.asarray(callsign).astype(str)
     priority = np.asarray(priority, dtype=np.int64)
     mode = np.asarray(mode).astype(str)
@@ -561,6 +566,8 @@ def data_block_texts(callsign: np.ndarray, priority: np.ndarray, mode: np.ndarra
     speed_text = np.char.mod(f"%.{digits}f", np.where(np.isfinite(speed), speed, 0.0))
     heading_text = np.char.zfill(np.char.mod("%.0f", np.mod(np.rint(np.asarray(heading, dtype=np.float64)), 360)), 3)
     line1 = np.char.add(np.char.add(callsign, " "), tag)
+    if unable is not None:
+        line1 = np.char.add(line1, np.where(np.asarray(unable, dtype=bool), UNABLE_SUFFIX, ""))
     line2 = np.char.add(np.char.add(np.char.add(speed_text, f" {unit} "), heading_text), "\u00b0")
     text = np.char.add(np.char.add(line1, "\n"), line2)
     if altitude is not None:

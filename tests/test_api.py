@@ -537,3 +537,42 @@ def test_docs_work_offline(client: TestClient) -> None:
         for src in sources:
             asset = client.get(src)
             assert asset.status_code == 200 and len(asset.content) > 1000, src
+
+
+def _boxed_in() -> dict[str, Any]:
+    """B (class 2) flies east from the origin; three class-1 aircraft converge on it, head-on and from
+    both sides, at 450 kt in a 180-560 kt band: no manoeuvre within B's envelope clears them all."""
+    def aircraft(callsign: str, x: float, y: float, heading: float, priority: int, tx: float, ty: float) -> dict:
+        return dict(callsign=callsign, x=x, y=y, heading=heading, speed=450, radius=2.5, priority=priority,
+                    target=dict(x=tx, y=ty), arrival_radius=3, on_arrival="exit")
+    return dict(name="boxed_in", units="atc", sector_radius=80, sensing_range=20, dt=1.0, duration=300,
+                limits=dict(speed_min=180, speed_max=560),
+                aircraft=[aircraft("B", 0, 0, 90, 2, 60, 0), aircraft("H", 19, 0, 270, 1, -60, 0),
+                          aircraft("N", 9, 12, 217, 1, -30, -40), aircraft("S", 9, -12, 323, 1, -30, 40)])
+
+
+def test_an_aircraft_that_reports_unable_shows_it_in_the_api_and_the_stream() -> None:
+    """World.unable reaches the operator: GET /api/aircraft/{cs}, the list and both stream frames."""
+    from nav_core.scenario import parse_scenario
+    from server.stream_codec import decode_frame
+
+    service = SimulationService(parse_scenario(_boxed_in()), paused=True)
+    with TestClient(create_app(service)) as client:
+        before = client.get("/api/aircraft/B").json()
+        assert before["unable"] is False and before["stall_count"] == 0
+        client.post("/api/simulation/step", json={"count": 1})
+        detail = client.get("/api/aircraft/B").json()
+        assert detail["unable"] is True
+        listed = {a["callsign"]: a["unable"] for a in client.get("/api/aircraft").json()}
+        assert listed == {"B": True, "H": False, "N": False, "S": False}     # right of way never reports
+        with client.websocket_connect("/api/stream?format=json") as socket:
+            frame = json.loads(socket.receive_text())
+            while frame.get("type") != "snapshot":
+                frame = json.loads(socket.receive_text())
+        assert dict(zip(frame["callsign"], frame["unable"])) == listed
+        with client.websocket_connect("/api/stream?format=binary") as socket:
+            message = socket.receive()
+            while "bytes" not in message or message["bytes"] is None:
+                message = socket.receive()
+        binary = decode_frame(message["bytes"])
+        assert dict(zip(binary["callsign"].tolist(), binary["unable"].tolist())) == listed

@@ -35,7 +35,7 @@ from server.stream_codec import (FORMAT_VERSION, MAGIC, MODE_CODES, PREFIX, STAT
                                  StreamDecoder, decode_frame, decode_header)
 
 JSON_KEYS = {"type", "version", "step", "time", "running", "scenario", "callsign", "x", "y", "heading", "speed",
-             "priority", "mode", "status", "in_los"}
+             "priority", "mode", "status", "in_los", "unable"}
 DETAIL_KEYS = {"phi", "time_left", "counts", "complete", "dt", "metrics"}
 
 
@@ -52,7 +52,7 @@ def with_rows(n: int, *, version: int = 1, callsign: np.ndarray | None = None, s
         "speed": rng.uniform(300, 500, n), "priority": rng.integers(0, 1001, n),
         "mode": np.asarray(MODE_CODES, dtype=object)[rng.integers(0, len(MODE_CODES), n)],
         "status": np.asarray(STATUS_CODES[:2], dtype=object)[rng.integers(0, 2, n)],
-        "in_los": rng.random(n) < 0.05, "phi": np.where(rng.random(n) < 0.1, np.nan, rng.normal(size=n)),
+        "in_los": rng.random(n) < 0.05, "unable": rng.random(n) < 0.05, "phi": np.where(rng.random(n) < 0.1, np.nan, rng.normal(size=n)),
         "time_left": rng.uniform(-100, 5000, n),
     }
     rows.update(arrays)
@@ -70,6 +70,8 @@ def assert_frame_is(frame: dict[str, Any], snapshot: Snapshot, *, detail: bool) 
     np.testing.assert_array_equal(frame["priority"], snapshot.priority)
     assert frame["mode"].tolist() == snapshot.mode.tolist() and frame["status"].tolist() == snapshot.status.tolist()
     np.testing.assert_array_equal(frame["in_los"], snapshot.in_los)
+    assert frame["unable"].dtype == bool
+    np.testing.assert_array_equal(frame["unable"], snapshot.unable)
     if detail:
         np.testing.assert_array_equal(frame["phi"], snapshot.phi.astype(np.float32))        # NaN == NaN here
         np.testing.assert_array_equal(frame["time_left"], snapshot.time_left.astype(np.float32))
@@ -97,6 +99,7 @@ def snapshots(draw: Any) -> Snapshot:
         mode=np.array(draw(st.lists(st.sampled_from(MODE_CODES), min_size=n, max_size=n)), dtype=object),
         status=np.array(draw(st.lists(st.sampled_from(STATUS_CODES[:2]), min_size=n, max_size=n)), dtype=object),
         in_los=draw(hnp.arrays(np.bool_, n)),
+        unable=draw(hnp.arrays(np.bool_, n)),
         phi=draw(hnp.arrays(np.float64, n, elements=maybe_nan)),
         time_left=draw(hnp.arrays(np.float64, n, elements=maybe_nan)))
 
@@ -119,8 +122,8 @@ def test_layout_prefix_header_and_alignment() -> None:
     assert start == PREFIX.size + length and start % 4 == 0
     assert header["codes"] == {"mode": list(MODE_CODES), "status": list(STATUS_CODES)}
     layout = {c["name"]: (c["dtype"], c["offset"], c["length"]) for c in header["columns"]}
-    assert list(layout) == ["x", "y", "heading", "speed", "priority", "mode", "status", "in_los", "phi",
-                            "time_left", "callsign_offsets", "callsign_blob"]
+    assert list(layout) == ["x", "y", "heading", "speed", "priority", "mode", "status", "in_los", "unable",
+                            "phi", "time_left", "callsign_offsets", "callsign_blob"]
     assert all(offset % 4 == 0 for _, offset, _ in layout.values())
     assert layout["x"] == ("<f4", 0, 7) and layout["priority"][0] == "<i2" and layout["mode"][0] == "|u1"
     assert layout["callsign_offsets"][2] == 8 and layout["callsign_blob"][2] == 7 * len("RND0001")
@@ -165,8 +168,8 @@ def test_frame_size_at_100k_aircraft_is_bounded() -> None:
     full, names_id = encoder.encode(snapshot)
     plain, _ = encoder.encode(snapshot, known_callsigns=names_id)
     detailed, _ = encoder.encode(snapshot, detail=True, known_callsigns=names_id)
-    assert len(plain) / n < 22              # 4 x float32 + int16 + 3 x uint8 = 21 bytes, + padding and header
-    assert len(detailed) / n < 30           # + phi, time_left
+    assert len(plain) / n < 23              # 4 x float32 + int16 + 4 x uint8 = 22 bytes, + padding and header
+    assert len(detailed) / n < 31           # + phi, time_left
     assert len(full) - len(plain) < n * (4 + len("RND100000")) + 16      # offsets + names, once per list
     json_bytes = len(api.StreamEncoder().encode(snapshot).encode("utf-8"))
     assert len(plain) * 3 < json_bytes          # JSON: ~80 bytes an aircraft

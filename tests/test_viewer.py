@@ -338,6 +338,9 @@ def test_data_block_texts():
     with_altitude = data_block_texts(np.array(["A1"]), np.array([1]), np.array(["normal"]), np.array([1.0]),
                                      np.array([90.0]), "units/s", altitude=np.array([35000.0]))
     assert with_altitude[0] == "A1 c1\n1.00 u/s 090°\nFL350"
+    marked = data_block_texts(np.array(["A1", "B2"]), np.array([2, 1]), np.array(["normal", "normal"]),
+                              np.array([450.0, 450.0]), np.array([90.0, 90.0]), "kt", unable=np.array([True, False]))
+    assert marked.tolist() == ["A1 c2 UNABLE\n450 kt 090°", "B2 c1\n450 kt 090°"]
 
 
 def test_typed_class_is_validated_like_the_rest_api():

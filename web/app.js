@@ -452,6 +452,8 @@ function updateRow(tr, a) {
   setText(tr, "left", fmtSeconds(left));
   tr._cells.left.classList.toggle("late", left !== null && left !== undefined && Number(left) < 0);
   tr.classList.toggle("los", Boolean(a.in_los));
+  tr.classList.toggle("unable", Boolean(a.unable));
+  tr.title = a.unable ? `${a.callsign}: unable (no conflict-free manoeuvre found at the last step; traffic with right of way now avoids it too)` : "";
   tr.classList.toggle("holding", a.status === "holding");
   tr.classList.toggle("selected", state.selected === a.callsign);
   tr.dataset.priority = String(p);
@@ -509,7 +511,7 @@ function rowsOfFrame(f) {
   for (let i = 0; i < rows.length; i += 1) {
     rows[i] = { callsign: f.callsign[i], priority: f.priority[i], mode: f.mode[i], status: f.status[i],
                 speed: f.speed[i], phi: f.phi ? f.phi[i] : null, time_left: f.time_left ? f.time_left[i] : null,
-                in_los: f.in_los[i] };
+                in_los: f.in_los[i], unable: f.unable ? f.unable[i] : false };
   }
   return rows;
 }
@@ -667,6 +669,7 @@ function decodeBinaryFrame(buffer, names) {
     heading: roundedList(col.heading, 1), speed: roundedList(col.speed, 1),
     priority: Array.from(col.priority), mode: namesOfCodes(col.mode, header.codes.mode),
     status: namesOfCodes(col.status, header.codes.status), in_los: Array.from(col.in_los, Boolean),
+    unable: col.unable ? Array.from(col.unable, Boolean) : new Array(n).fill(false),
   };
   if (col.phi) frame.phi = roundedList(col.phi, 4);
   if (col.time_left) frame.time_left = roundedList(col.time_left, 1);
