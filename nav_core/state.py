@@ -132,6 +132,37 @@ INT_EXTRA_FIELDS = ("controlled_steps", "at_bound_steps", "stall_count", "confli
 BOOL_EXTRA_FIELDS = ("unable",)
 
 
+# what make_rows gives a new row in each extra field (progress_ref_time: the row's spawn time)
+_EXTRA_FIELD_FILL = {"path_length": 0.0, "flown_time": 0.0, "boost_level": 0.0}
+
+
+def missing_fields(world: World) -> list[str]:
+    """The World fields an object unpickled from an older version lacks (a field added since)."""
+    return [f.name for f in fields(World) if f.name not in world.__dict__]
+
+
+def fill_missing_fields(world: World) -> list[str]:
+    """Give a World unpickled from an older version the extra fields added since, at the value a new
+    row gets (make_rows); returns their names.  ValueError for a missing field that is not an extra
+    one (such a world cannot be stepped)."""
+    missing = missing_fields(world)
+    core = [name for name in missing if name not in (*FLOAT_EXTRA_FIELDS, *INT_EXTRA_FIELDS, *BOOL_EXTRA_FIELDS)]
+    if core:
+        raise ValueError(f"the world lacks the fields {', '.join(core)}")
+    n = int(world.position.shape[0])
+    for name in missing:
+        if name == "progress_ref_time":
+            value = np.array(world.spawn_time, dtype=float)
+        elif name in INT_EXTRA_FIELDS:
+            value = np.zeros(n, dtype=np.int64)
+        elif name in BOOL_EXTRA_FIELDS:
+            value = np.zeros(n, dtype=bool)
+        else:
+            value = np.full(n, _EXTRA_FIELD_FILL.get(name, np.nan))
+        object.__setattr__(world, name, value)
+    return missing
+
+
 def empty_world() -> World:
     z = np.zeros
     return World(callsign=np.zeros(0, dtype=object), position=z((0, 2)), heading=z(0), speed=z(0),

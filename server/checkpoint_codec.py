@@ -31,6 +31,7 @@ from typing import Any
 
 from nav_core.engine import Simulation
 from nav_core.neighbours import NeighbourCache
+from nav_core.state import World, fill_missing_fields
 
 MAGIC = b"NFATC-CK"
 FORMAT_VERSION = 1
@@ -127,6 +128,12 @@ def decode_simulation(blob: bytes) -> Simulation:
         raise CheckpointError(f"checkpoint has fields this version does not know: {', '.join(unknown)}")
     if "world" not in state or "config" not in state:
         raise CheckpointError("checkpoint lacks the world or the config")
+    if not isinstance(state["world"], World):
+        raise CheckpointError("checkpoint's world is not a World")
+    try:        # written before a per-aircraft field existed: it starts at a new row's value
+        fill_missing_fields(state["world"])
+    except ValueError as error:
+        raise CheckpointError(f"checkpoint cannot be resumed: {error}") from None
     sim = Simulation(world=state["world"], config=state["config"], cache=state.get("cache"))
     for name, value in state.items():
         setattr(sim, name, value)

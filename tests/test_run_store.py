@@ -69,6 +69,28 @@ def test_decoded_simulation_continues_bit_identically(name: str) -> None:
     assert original.events == decoded.events
 
 
+def test_a_checkpoint_from_before_a_world_field_existed_resumes() -> None:
+    """A checkpoint written by an older version lacks the per-aircraft fields added since (e.g. the
+    unable report): it decodes with them at a new row's value and steps on; a missing core field is
+    a clear CheckpointError."""
+    from server.checkpoint_codec import capture_state, encode_state
+    original = build_simulation(load_scenario("sector_random_50"))
+    step(original, 20)
+    state = capture_state(original)
+    for name in ("unable", "unable_steps", "progress_ref_time", "command_heading"):
+        del state["world"].__dict__[name]               # as pickled before these fields existed
+    decoded = decode_simulation(encode_state(state))
+    world = decoded.world
+    assert not world.unable.any() and not world.unable_steps.any() and np.isnan(world.command_heading).all()
+    assert np.array_equal(world.progress_ref_time, world.spawn_time)
+    step(decoded, 30)
+    assert decoded.world.step_index == original.world.step_index + 30
+    state = capture_state(original)
+    del state["world"].__dict__["position"]
+    with pytest.raises(CheckpointError, match="position"):
+        decode_simulation(encode_state(state))
+
+
 def test_neighbour_cache_is_kept_for_exactness() -> None:
     """100 aircraft: the checkpoint keeps the neighbour cache (its anchor and candidate list, which
     set the order of the pair products and the steps at which it is rebuilt), so the continuation
