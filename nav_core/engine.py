@@ -35,7 +35,7 @@ from .neighbours import DirectedCandidates, NeighbourCache, PairList, directed_c
 from .envelope import execute, lookahead_time, row_envelope, turn_command
 from .params import StepConfig
 from .resolution import RIGHT_PASS_BIAS, breach_time, predicted_offsets, resolve, turn_to
-from .state import (MODE_NAMES, Mode, Profile, Status, World, concat, controlled, effective_priority, in_world,
+from .state import (MODE_NAMES, STALL_MARKS, Mode, Profile, Status, World, concat, controlled, effective_priority, in_world,
                     resolve_class)
 
 
@@ -903,41 +903,55 @@ class Simulation:
 
     def _check_progress(self, is_controlled: np.ndarray) -> None:
         """Liveness: a controlled aircraft that closed less than stall_progress x u_d x window on its
-        fix over the last stall_window seconds is stalled (an orbit, a deadlock, a local minimum).
-        A ``stall`` event is logged and (unicycles always, aircraft with guard.boost_aircraft; an
-        aircraft boosted without warning to the others cost separation in the Monte-Carlo runs) the
-        stalled agent gets temporary right of way for boost_time: its
-        effective class drops just below its own (World.boost_level in (0.5, 0.95), distinct and
-        ordered by row within one instant, so a deadlocked group becomes a strict order: the paper's
-        temporary class reassignment); a ``boost_end`` event when it expires.  Vectorised."""
+        fix over a stall_window is stalled (an orbit, a deadlock, a local minimum, a detour away from
+        the fix).  The window slides: the distance to the fix is marked every window / STALL_MARKS s
+        (World.progress_marks) and every window that ends at a mark is tested, so a stall that
+        straddles two fixed blocks is found too (fixed 300-s blocks missed a third of the stalled
+        aircraft in the dense single-class sector).  After a detection the marks restart, so one
+        stall is counted once per window it lasts.  A ``stall`` event is logged and (unicycles
+        always, aircraft with guard.boost_aircraft; an aircraft boosted without warning to the others
+        cost separation in the Monte-Carlo runs) the stalled agent gets temporary right of way for
+        boost_time: its effective class drops just below its own (World.boost_level in (0.5, 0.95),
+        distinct and ordered by row within one instant, so a deadlocked group becomes a strict order:
+        the paper's temporary class reassignment); a ``boost_end`` event when it expires.  Vectorised."""
         world, guard = self.world, self.config.guard
         t = world.time
+        marks = world.progress_marks
         flying = is_controlled & (world.status == Status.ACTIVE)
         distance = np.hypot(world.position[:, 0] - world.target[:, 0], world.position[:, 1] - world.target[:, 1])
-        fresh = flying & np.isnan(world.progress_ref_distance)
-        world.progress_ref_distance[fresh] = distance[fresh]
+        # a window covers controlled flight only: it restarts after any time out of it
+        lapsed = ~flying & ~np.isnan(marks[:, -1])
+        if lapsed.any():
+            marks[lapsed] = np.nan
+        fresh = flying & np.isnan(marks[:, -1])
+        marks[fresh, -1] = distance[fresh]
         world.progress_ref_time[fresh] = t
-        due = flying & (t - world.progress_ref_time >= guard.stall_window - 1e-9)
-        if due.any():
-            window = t - world.progress_ref_time
-            closed = world.progress_ref_distance - distance
-            stalled = due & (closed < guard.stall_progress * world.desired_speed * window)
-            rows = np.flatnonzero(stalled)
+        interval = guard.stall_window / STALL_MARKS
+        due = np.flatnonzero(flying & (t - world.progress_ref_time >= interval - 1e-9))
+        if due.size:
+            shifted = np.empty((due.size, marks.shape[1]))
+            shifted[:, :-1] = marks[due, 1:]
+            shifted[:, -1] = distance[due]
+            marks[due] = shifted
+            world.progress_ref_time[due] = t
+            window = guard.stall_window
+            closed = shifted[:, 0] - distance[due]          # NaN until a whole window is marked
+            rows = due[closed < guard.stall_progress * world.desired_speed[due] * window]
             if rows.size:
+                closed_rows = closed[closed < guard.stall_progress * world.desired_speed[due] * window]
+                marks[rows, :-1] = np.nan                   # the next detection needs a whole new window
                 world.stall_count[rows] += 1
                 boost = rows[(world.profile[rows] == Profile.UNICYCLE) | guard.boost_aircraft]
                 world.boost_until[boost] = t + guard.boost_time
                 world.boost_level[boost] = 0.5 + 0.45 * (boost.size - np.arange(boost.size)) / max(boost.size, 1)
                 self.log_many("stall", [
-                    {"callsign": callsign, "progress": float(c / (u * w)), "distance_to_go": float(d),
+                    {"callsign": callsign, "progress": float(c / (u * window)), "distance_to_go": float(d),
                      "boost_until": float(u_b) if np.isfinite(u_b) and u_b > t else None,
                      "effective_priority": float(p - b) if np.isfinite(u_b) and u_b > t else float(p)}
-                    for callsign, c, u, w, d, p, b, u_b in zip(
-                        world.callsign[rows].tolist(), closed[rows].tolist(), world.desired_speed[rows].tolist(),
-                        window[rows].tolist(), distance[rows].tolist(), world.priority[rows].tolist(),
+                    for callsign, c, u, d, p, b, u_b in zip(
+                        world.callsign[rows].tolist(), closed_rows.tolist(), world.desired_speed[rows].tolist(),
+                        distance[rows].tolist(), world.priority[rows].tolist(),
                         world.boost_level[rows].tolist(), world.boost_until[rows].tolist())])
-            world.progress_ref_distance[due] = distance[due]
-            world.progress_ref_time[due] = t
         ended = np.flatnonzero((world.boost_until <= t) & (world.boost_until > t - self.config.dt - 1e-9))
         if ended.size:
             self.log_many("boost_end", [{"callsign": callsign} for callsign in world.callsign[ended].tolist()])

@@ -37,6 +37,7 @@ class Status(IntEnum):
     REMOVED = 3           # deleted by an operator, or left the sector (uncontrolled)
 
 
+STALL_MARKS = 6      # a stall window is tested every stall_window / STALL_MARKS s (World.progress_marks)
 MODE_NAMES = {m: m.name.lower() for m in Mode}
 PROFILE_NAMES = {p: p.name.lower() for p in Profile}
 STATUS_NAMES = {Status.ACTIVE: "active", Status.HOLDING: "holding", Status.EXITED: "exited",
@@ -84,8 +85,10 @@ class World:
     controlled_steps: np.ndarray  # (N,) steps flown as a controlled, active aircraft
     at_bound_steps: np.ndarray  # (N,) of those, steps with the speed at a band end or a rate limit binding
     # liveness: progress reference for stall detection, temporary right of way of a stalled aircraft
-    progress_ref_distance: np.ndarray  # (N,) distance to the fix at the start of the stall window
-    progress_ref_time: np.ndarray      # (N,) when that window started
+    # the distance to the fix at the last STALL_MARKS + 1 marks, one every stall_window / STALL_MARKS s,
+    # oldest first (NaN: none yet), so that every window ending at a mark is tested: a sliding window
+    progress_marks: np.ndarray  # (N, STALL_MARKS + 1)
+    progress_ref_time: np.ndarray      # (N,) when the newest mark was taken
     stall_count: np.ndarray     # (N,) how many times the aircraft was found stalled
     boost_until: np.ndarray     # (N,) s; while time < boost_until the aircraft has temporary right of way
     boost_level: np.ndarray     # (N,) in (0, 1): effective class = priority - boost_level while boosted
@@ -126,7 +129,7 @@ class World:
 
 ARRAY_FIELDS = tuple(f.name for f in fields(World) if f.name not in ("time", "step_index"))
 FLOAT_EXTRA_FIELDS = ("envelope_speed_min", "envelope_speed_max", "envelope_accel", "envelope_decel", "envelope_bank",
-                      "path_length", "flown_time", "progress_ref_distance", "progress_ref_time", "boost_until",
+                      "path_length", "flown_time", "progress_marks", "progress_ref_time", "boost_until",
                       "boost_level", "command_heading")
 INT_EXTRA_FIELDS = ("controlled_steps", "at_bound_steps", "stall_count", "conflict_steps", "unable_steps")
 BOOL_EXTRA_FIELDS = ("unable",)
@@ -134,6 +137,7 @@ BOOL_EXTRA_FIELDS = ("unable",)
 
 # what make_rows gives a new row in each extra field (progress_ref_time: the row's spawn time)
 _EXTRA_FIELD_FILL = {"path_length": 0.0, "flown_time": 0.0, "boost_level": 0.0}
+_EXTRA_FIELD_SHAPE = {"progress_marks": (STALL_MARKS + 1,)}
 
 
 def missing_fields(world: World) -> list[str]:
@@ -158,7 +162,7 @@ def fill_missing_fields(world: World) -> list[str]:
         elif name in BOOL_EXTRA_FIELDS:
             value = np.zeros(n, dtype=bool)
         else:
-            value = np.full(n, _EXTRA_FIELD_FILL.get(name, np.nan))
+            value = np.full((n, *_EXTRA_FIELD_SHAPE.get(name, ())), _EXTRA_FIELD_FILL.get(name, np.nan))
         object.__setattr__(world, name, value)
     return missing
 
@@ -173,7 +177,8 @@ def empty_world() -> World:
                  arrival_time=z(0), phi=z(0), limited_steps=z(0, dtype=np.int64),
                  speed_capped_steps=z(0, dtype=np.int64), turn_capped_steps=z(0, dtype=np.int64),
                  max_speed_demand=z(0), min_clearance=z(0), max_deviation=z(0),
-                 **{name: z(0) for name in FLOAT_EXTRA_FIELDS}, **{name: z(0, dtype=np.int64) for name in INT_EXTRA_FIELDS},
+                 **{name: z((0, *_EXTRA_FIELD_SHAPE.get(name, ()))) for name in FLOAT_EXTRA_FIELDS},
+                 **{name: z(0, dtype=np.int64) for name in INT_EXTRA_FIELDS},
                  **{name: z(0, dtype=bool) for name in BOOL_EXTRA_FIELDS})
 
 
@@ -206,7 +211,8 @@ def make_rows(n: int, *, callsign, position, heading, radius, priority, mode, ta
         envelope_decel=arr(np.nan if envelope_decel is None else envelope_decel),
         envelope_bank=arr(np.nan if envelope_bank is None else envelope_bank),
         path_length=arr(0.0), flown_time=arr(0.0), controlled_steps=arr(0, np.int64), at_bound_steps=arr(0, np.int64),
-        progress_ref_distance=arr(np.nan), progress_ref_time=arr(spawn_time), stall_count=arr(0, np.int64),
+        progress_marks=arr(np.nan, shape=(n, STALL_MARKS + 1)), progress_ref_time=arr(spawn_time),
+        stall_count=arr(0, np.int64),
         boost_until=arr(np.nan), boost_level=arr(0.0), command_heading=arr(np.nan), conflict_steps=arr(0, np.int64),
         unable_steps=arr(0, np.int64), unable=arr(False, bool))
 

@@ -269,6 +269,28 @@ def test_a_stalled_aircraft_is_reported():
     assert m["stalled"] >= 1
 
 
+def test_the_stall_window_slides():
+    """A stall that straddles two fixed windows is found: A closes on its fix for 150 s, holds its
+    distance for 300 s, then closes again.  Every fixed 300-s block from the start has 150 s of
+    progress in it; the sliding window finds the 300 s without any, once, and only then."""
+    sim = build_simulation(parse_scenario(_pair(90, 1)))
+    world, a = sim.world, sim.world.index_of("A")
+    u = float(world.desired_speed[a])
+    start = float(np.hypot(*(world.position[a] - world.target[a])))
+    stalls = []
+    for second in range(0, 751):
+        world.time = float(second)
+        progress = min(second, 150) + max(second - 450, 0)           # seconds of closure at u_d
+        world.position[a] = world.target[a] - np.array([start - u * progress, 0.0])
+        before = int(world.stall_count[a])
+        sim._check_progress(np.isin(np.arange(world.size), [a]))
+        if world.stall_count[a] > before:
+            stalls.append(second)
+    assert stalls == [450]
+    event = [e for e in sim.events if e["type"] == "stall"][0]
+    assert event["callsign"] == "A" and abs(event["progress"]) < 1e-9
+
+
 def test_per_aircraft_envelope_and_types():
     base = _pair(90, 1)
     base["aircraft"][0]["type"] = "AT76"

@@ -77,12 +77,13 @@ def test_a_checkpoint_from_before_a_world_field_existed_resumes() -> None:
     original = build_simulation(load_scenario("sector_random_50"))
     step(original, 20)
     state = capture_state(original)
-    for name in ("unable", "unable_steps", "progress_ref_time", "command_heading"):
+    for name in ("unable", "unable_steps", "progress_ref_time", "command_heading", "progress_marks"):
         del state["world"].__dict__[name]               # as pickled before these fields existed
     decoded = decode_simulation(encode_state(state))
     world = decoded.world
     assert not world.unable.any() and not world.unable_steps.any() and np.isnan(world.command_heading).all()
-    assert np.array_equal(world.progress_ref_time, world.spawn_time)
+    assert np.array_equal(world.progress_ref_time, world.spawn_time) and world.progress_marks.shape == (world.size, 7)
+    assert np.isnan(world.progress_marks).all()
     step(decoded, 30)
     assert decoded.world.step_index == original.world.step_index + 30
     state = capture_state(original)
