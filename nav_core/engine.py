@@ -35,8 +35,8 @@ from .neighbours import DirectedCandidates, NeighbourCache, PairList, directed_c
 from .envelope import execute, lookahead_time, row_envelope, turn_command
 from .params import StepConfig
 from .resolution import RIGHT_PASS_BIAS, breach_time, predicted_offsets, resolve, turn_to
-from .state import (MODE_NAMES, STALL_MARKS, Mode, Profile, Status, World, concat, controlled, effective_priority, in_world,
-                    resolve_class)
+from .state import (MODE_NAMES, STALL_MARKS, Mode, Profile, Status, World, concat, controlled, effective_priority,
+                    in_world, resolve_class)
 
 
 
@@ -936,9 +936,9 @@ class Simulation:
             world.progress_ref_time[due] = t
             window = guard.stall_window
             closed = shifted[:, 0] - distance[due]          # NaN until a whole window is marked
-            rows = due[closed < guard.stall_progress * world.desired_speed[due] * window]
+            stalled = closed < guard.stall_progress * world.desired_speed[due] * window
+            rows, closed_rows = due[stalled], closed[stalled]
             if rows.size:
-                closed_rows = closed[closed < guard.stall_progress * world.desired_speed[due] * window]
                 marks[rows, :-1] = np.nan                   # the next detection needs a whole new window
                 world.stall_count[rows] += 1
                 boost = rows[(world.profile[rows] == Profile.UNICYCLE) | guard.boost_aircraft]
