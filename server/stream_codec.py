@@ -280,7 +280,8 @@ def decode_frame(data: bytes | bytearray | memoryview) -> dict[str, Any]:
 
     ``x``, ``y``, ``heading``, ``speed`` (and ``phi``, ``time_left``) float32; ``priority`` int16;
     ``mode``, ``status`` arrays of names (``mode_code`` / ``status_code``: the uint8 codes);
-    ``in_los`` and ``unable`` bool (``unable`` all False in a frame without that column); ``callsign`` an array of str when the frame carries the list, else None (use
+    ``in_los`` and ``unable`` bool (``unable`` all False in a frame without that column);
+    ``callsign`` an array of str when the frame carries the list, else None (use
     :class:`StreamDecoder` to fill it in from an earlier frame of the same connection).  The arrays
     are read-only views into ``data``."""
     header, start = decode_header(data)
