@@ -81,12 +81,12 @@ from .errors import FieldError, NotFoundError, validated
 from .models import AircraftPatch
 from .security import token_matches
 from .viewer_scene import (BOUNDARY_COLOR, CONFLICT_COLOR, LEADER_COLOR, LOS_COLOR, NORTH_COLOR, OBSTACLE_COLOR,
-                           OBSTACLE_MODES, RING_COLOR, SCALE_COLOR, SELECT_COLOR, SENSING_COLOR, THREAT_COLOR, UNABLE_SUFFIX,
-                           CameraPose, Occupancy, aircraft_mesh, circle_segments, class_colors, cylinder_mesh,
-                           data_block_texts, declutter, display_size, fixed_occupancy, heading_quaternions,
-                           label_size_px, legend_html, mesh_colors, nice_length, north_marker_segments,
-                           pair_segments, phi_rgb, project, range_ring_radii, ring_mesh, scale_bar_segments,
-                           screen_offset_points, speed_vector_mesh, star_segments, trail_segments)
+                           OBSTACLE_MODES, RING_COLOR, SCALE_COLOR, SELECT_COLOR, SENSING_COLOR, THREAT_COLOR,
+                           UNABLE_SUFFIX, CameraPose, Occupancy, aircraft_mesh, circle_segments, class_colors,
+                           cylinder_mesh, data_block_texts, declutter, display_size, fixed_occupancy,
+                           heading_quaternions, label_size_px, legend_html, mesh_colors, nice_length,
+                           north_marker_segments, pair_segments, phi_rgb, project, range_ring_radii, ring_mesh,
+                           scale_bar_segments, screen_offset_points, speed_vector_mesh, star_segments, trail_segments)
 
 log = logging.getLogger(__name__)
 
