@@ -28,7 +28,8 @@ calls only enqueue (they block when the queue is full, slowing the producer inst
 memory), and the thread commits whatever has queued up as one transaction.  Encoding of sample
 columns (zlib) runs on that thread, outside the transaction; a checkpoint's encoder (pickle and zlib
 of the whole world: ~100 ms at 10k aircraft) runs on a second thread, which queues the encoded
-checkpoint for the writer, so a commit never waits behind a checkpoint being encoded.
+checkpoint for the writer, so a commit never waits behind a checkpoint being encoded; of the
+checkpoints of one run waiting for it, only the newest is encoded (a run resumes from its newest).
 :meth:`RunStore.flush` waits until everything submitted before it is committed, checkpoints
 included; ``flush(records_only=True)`` (an operator's command being acknowledged) only for the
 records, events and samples: a checkpoint still being encoded lands after it.  Reads open their
@@ -497,6 +498,7 @@ class RunStore(RunReader):
         self._writer = threading.Thread(target=self._write_loop, name="run-store-writer", daemon=True)
         self._writer.start()
         self._encodes: queue.Queue[Any] = queue.Queue(maxsize=ENCODE_QUEUE_LIMIT)
+        self.checkpoints_coalesced = 0   # checkpoints not encoded: a newer one of the run was waiting
         self._encoder = threading.Thread(target=self._encode_loop, name="run-store-encoder", daemon=True)
         self._encoder.start()
 
@@ -605,19 +607,34 @@ class RunStore(RunReader):
 
     def _encode_loop(self) -> None:
         """The checkpoint encoder: encodes in order and hands each result (and each flush marker, so
-        a full flush waits for the checkpoints before it) to the writer."""
+        a full flush waits for the checkpoints before it) to the writer.
+
+        It takes everything waiting at once, and a checkpoint with a newer one of the same run
+        behind it (before the next flush marker) is not encoded: the newer one holds every change
+        the older one holds, and a run only ever resumes from its newest.  So a burst of operator
+        commands while paused (each asks for a checkpoint, ~60 ms of encoding at 10k aircraft)
+        costs one encode per round, not one each, and the queue does not fill and block them."""
         while True:
-            item = self._encodes.get()
-            if item is _STOP or isinstance(item, _Flush):
-                self._queue.put(item)
-                if item is _STOP:
-                    return
-                continue
-            run_id, t, step, encode = item
-            try:
-                self._queue.put(self._checkpoint_write(run_id, t, step, encode()))
-            except Exception as error:      # a failing encoder: that checkpoint only
-                self._pending_error = StoreError(f"a checkpoint was dropped: {error!r}")
+            batch = [self._encodes.get()]
+            while True:
+                try:
+                    batch.append(self._encodes.get_nowait())
+                except queue.Empty:
+                    break
+            for position, item in enumerate(batch):
+                if item is _STOP or isinstance(item, _Flush):
+                    self._queue.put(item)
+                    if item is _STOP:
+                        return
+                    continue
+                if _superseded(batch, position):
+                    self.checkpoints_coalesced += 1
+                    continue
+                run_id, t, step, encode = item
+                try:
+                    self._queue.put(self._checkpoint_write(run_id, t, step, encode()))
+                except Exception as error:      # a failing encoder: that checkpoint only
+                    self._pending_error = StoreError(f"a checkpoint was dropped: {error!r}")
 
     def add_sample(self, run_id: int, t: float, step: int, callsign: np.ndarray, x: np.ndarray, y: np.ndarray,
                    heading: np.ndarray, speed: np.ndarray, priority: np.ndarray, mode: np.ndarray,
@@ -771,6 +788,18 @@ class RunRecorder:
         state = capture_state(sim)
         self.store.add_checkpoint(self.run_id, float(sim.world.time), int(sim.world.step_index),
                                   lambda: encode_state(state))
+
+
+def _superseded(batch: list[Any], position: int) -> bool:
+    """Whether the checkpoint at ``position`` of the encoder's batch has a newer one of the same run
+    behind it before the next flush marker (or the stop)."""
+    run_id = batch[position][0]
+    for later in batch[position + 1:]:
+        if later is _STOP or isinstance(later, _Flush):
+            return False
+        if later[0] == run_id:
+            return True
+    return False
 
 
 def _next_multiple(t: float, interval: float, tolerance: float) -> float:

@@ -12,6 +12,7 @@ import sqlite3
 import subprocess
 import sys
 import threading
+import time
 import zlib
 from pathlib import Path
 
@@ -267,6 +268,43 @@ def test_a_command_flush_does_not_wait_for_a_checkpoint_being_encoded(store: Run
     release.set()
     store.flush(timeout=10)
     assert store.last_checkpoint(run) == (1.0, 1, b"late checkpoint")
+
+
+def test_checkpoints_waiting_behind_a_newer_one_of_the_same_run_are_not_encoded(store: RunStore) -> None:
+    """A burst of command checkpoints (an operator's changes while paused) costs one encode per round:
+    the superseded ones are skipped, a flush marker is a barrier, and other runs keep theirs."""
+    run, other = store.start_run("r", {}, "api"), store.start_run("s", {}, "api")
+    release, encoding = threading.Event(), threading.Event()
+    encoded: list[str] = []
+
+    def encoder(name: str, wait: bool = False):
+        def encode() -> bytes:
+            encoding.set()
+            if wait:
+                assert release.wait(10)
+            encoded.append(name)
+            return name.encode()
+        return encode
+
+    store.add_checkpoint(run, 1.0, 1, encoder("first", wait=True))      # the encoder is busy with this one
+    assert encoding.wait(5)
+    store.add_checkpoint(run, 2.0, 2, encoder("superseded"))
+    store.add_checkpoint(other, 2.0, 2, encoder("other run"))
+    store.add_checkpoint(run, 3.0, 3, encoder("before the barrier"))
+    barrier = threading.Thread(target=store.flush, kwargs={"timeout": 10})
+    barrier.start()                                   # its marker waits in the queue behind the three above
+    deadline = time.monotonic() + 5
+    while store._encodes.qsize() < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    store.add_checkpoint(run, 4.0, 4, encoder("after the barrier, superseded"))
+    store.add_checkpoint(run, 5.0, 5, encoder("newest"))
+    release.set()
+    barrier.join(10)
+    store.flush(timeout=10)
+    assert encoded == ["first", "other run", "before the barrier", "newest"]
+    assert store.checkpoints_coalesced == 2
+    assert store.last_checkpoint(run) == (5.0, 5, b"newest")
+    assert store.last_checkpoint(other) == (2.0, 2, b"other run")
 
 
 CHILD = """
