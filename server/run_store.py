@@ -499,6 +499,8 @@ class RunStore(RunReader):
         self._writer.start()
         self._encodes: queue.Queue[Any] = queue.Queue(maxsize=ENCODE_QUEUE_LIMIT)
         self.checkpoints_coalesced = 0   # checkpoints not encoded: a newer one of the run was waiting
+        self._encoding = 0               # checkpoints handed to the encoder and not yet encoded or skipped
+        self._encoding_lock = threading.Lock()
         self._encoder = threading.Thread(target=self._encode_loop, name="run-store-encoder", daemon=True)
         self._encoder.start()
 
@@ -591,9 +593,16 @@ class RunStore(RunReader):
         if callable(blob):
             if self._closed:
                 raise StoreError("the run store is closed")
+            with self._encoding_lock:
+                self._encoding += 1
             self._encodes.put((run_id, t, step, blob))
             return
         self._submit(self._checkpoint_write(run_id, t, step, blob))
+
+    @property
+    def encoding(self) -> bool:
+        """Whether a checkpoint is waiting for the encoder or being encoded."""
+        return self._encoding > 0
 
     def _checkpoint_write(self, run_id: int, t: float, step: int, data: bytes) -> _Write:
         def prepare() -> list[tuple[str, list[tuple[Any, ...]]]]:
@@ -627,14 +636,17 @@ class RunStore(RunReader):
                     if item is _STOP:
                         return
                     continue
-                if _superseded(batch, position):
-                    self.checkpoints_coalesced += 1
-                    continue
-                run_id, t, step, encode = item
                 try:
+                    if _superseded(batch, position):
+                        self.checkpoints_coalesced += 1
+                        continue
+                    run_id, t, step, encode = item
                     self._queue.put(self._checkpoint_write(run_id, t, step, encode()))
                 except Exception as error:      # a failing encoder: that checkpoint only
                     self._pending_error = StoreError(f"a checkpoint was dropped: {error!r}")
+                finally:
+                    with self._encoding_lock:
+                        self._encoding -= 1
 
     def add_sample(self, run_id: int, t: float, step: int, callsign: np.ndarray, x: np.ndarray, y: np.ndarray,
                    heading: np.ndarray, speed: np.ndarray, priority: np.ndarray, mode: np.ndarray,

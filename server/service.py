@@ -285,22 +285,34 @@ class SimulationService:
         self._recorder = RunRecorder(self.store, self._run_id, self._sim)
 
     def _checkpoint_after_command(self, stepping: bool) -> None:
-        """A checkpoint that includes an operator's change (lock held).  Paused (or with no runner) it is
-        written now, so the acknowledged change survives a kill -9.  While the runner plays it is
-        coalesced: written after the step in progress (which replays the change), at most once every
-        COMMAND_CHECKPOINT_INTERVAL s, so a burst of commands costs one checkpoint, not one each (at
-        10k aircraft a checkpoint is ~100 ms of the store writer's time); a kill -9 within that
-        interval resumes from the checkpoint before the change (its audit row is kept)."""
+        """A checkpoint that includes an operator's change (lock held), so a restart after a kill -9
+        does not lose it.
+        - Paused (or with no runner) it is written at once, unless the store is still encoding the
+          one before it (a burst of commands): then it is written as soon as the store is done (the
+          paused runner looks every IDLE_WAIT s), so a burst costs one checkpoint per encode, not one
+          each (at 10k aircraft a checkpoint is ~6 ms of copying under this lock and ~60 ms of the
+          encoder; 50 class changes a second while paused queued up to a p50 of 457 ms each).
+        - While the runner plays it is coalesced: written after the step in progress (which replays
+          the change), at most once every COMMAND_CHECKPOINT_INTERVAL s (at 10k aircraft a
+          checkpoint is ~100 ms of the store writer's time).
+        A kill -9 before a coalesced checkpoint is written resumes from the checkpoint before the
+        change (its audit row is kept)."""
         if stepping or (self._runner_alive and self._running):
+            self._checkpoint_due = True
+        elif self._runner_alive and self.store is not None and self.store.encoding:
             self._checkpoint_due = True
         else:
             self._checkpoint_now()
 
     def _checkpoint_if_due(self, force: bool = False) -> None:
-        """Write the coalesced checkpoint a command asked for, at most every COMMAND_CHECKPOINT_INTERVAL
-        wall seconds (``force``: now, e.g. as the runner stops)."""
+        """Write the coalesced checkpoint a command asked for: at most every COMMAND_CHECKPOINT_INTERVAL
+        wall seconds while playing, as soon as the store has encoded the one before it while paused
+        (``force``: now, e.g. as the runner stops)."""
+        if not self._checkpoint_due:
+            return
         now = time.monotonic()
-        if self._checkpoint_due and (force or now - self._checkpoint_wall >= COMMAND_CHECKPOINT_INTERVAL):
+        idle = not self._running and not (self.store is not None and self.store.encoding)
+        if force or idle or now - self._checkpoint_wall >= COMMAND_CHECKPOINT_INTERVAL:
             self._checkpoint_due = False
             self._checkpoint_now()
 

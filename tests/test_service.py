@@ -379,6 +379,42 @@ def test_a_step_in_flight_when_the_service_closes_is_void(tmp_path: Path, monkey
         reopened.close()
 
 
+def test_a_burst_of_changes_while_paused_is_checkpointed_at_once_then_together(tmp_path: Path, monkeypatch) -> None:
+    """Paused, a change is checkpointed at once (a kill -9 keeps it), unless the store is still encoding
+    the one before it: then the rest of the burst together, once it is done, with the last change."""
+    import server.run_store as run_store_module
+    encode = run_store_module.encode_state
+
+    def slow_encode(state):
+        time.sleep(0.3)                                       # a large world's encode
+        return encode(state)
+    monkeypatch.setattr(run_store_module, "encode_state", slow_encode)
+    service = SimulationService(load_scenario("stream_crossing"), paused=True, store=RunStore(tmp_path / "runs.sqlite"))
+    written: list[int] = []
+    write = service._write_checkpoint
+
+    def counted() -> None:
+        world = service._sim.world
+        written.append(int(world.priority[world.index_of("A3")]))
+        write()
+    monkeypatch.setattr(service, "_write_checkpoint", counted)
+    service.start_runner()
+    try:
+        wait_for(lambda: not service.store.encoding)          # the start's checkpoint is written
+        for priority in (1, 2, 3, 1, 2):
+            service.patch_aircraft("A3", priority=priority)
+        assert written == [1]                                 # the first change at once
+        wait_for(lambda: len(written) == 2, timeout=10)
+        assert written == [1, 2]                              # the others in one, the last change included
+        wait_for(lambda: not service.store.encoding)
+        time.sleep(0.6)
+        assert len(written) == 2                              # nothing else was due
+        service.patch_aircraft("A3", priority=3)
+        assert written == [1, 2, 3]                           # the store is idle: at once again
+    finally:
+        service.close()
+
+
 def test_a_step_the_runner_does_not_take_in_time_is_dropped(running_service: SimulationService) -> None:
     service = running_service
     release = threading.Event()
