@@ -13,9 +13,13 @@ next to the targets:
     p99 < 50 ms per endpoint at 1k aircraft;  PATCH p99 < 20 ms at 10k (a command never waits for
     the step in progress);  the runner keeps real time (RTF >= 0.95) at 10k and 100k.
 
-    python bench/server_bench.py [--quick] [--json OUT] [--sizes N ...] [--rate R] [--duration S]
+    python bench/server_bench.py [--quick] [--paused] [--step-process] [--json OUT] [--sizes N ...]
+                                 [--rate R] [--duration S]
 
---quick: 1k aircraft only, 8 s of load.  Loopback only (127.0.0.1); every loop is bounded.
+--quick: 1k aircraft only, 8 s of load.  --paused: the same load on a paused service (an operator
+reassigning classes before play; each change asks for a checkpoint then), without the runner and
+stream figures.  --step-process: the server computes its steps in a child process
+(``nfatc serve --step-process``).  Loopback only (127.0.0.1); every loop is bounded.
 """
 
 from __future__ import annotations
@@ -80,7 +84,7 @@ def free_port() -> int:
 class ServerProcess:
     """`nfatc serve` in a child process, stopped with SIGTERM (killed if it does not stop)."""
 
-    def __init__(self, scenario_path: Path, log_path: Path):
+    def __init__(self, scenario_path: Path, log_path: Path, paused: bool = False, step_process: bool = False):
         self.port = free_port()
         self.base = f"http://{HOST}:{self.port}"
         self.log = open(log_path, "w", encoding="utf-8")
@@ -89,7 +93,7 @@ class ServerProcess:
              "--viewer-port", "0", "--scenario", str(scenario_path), "--speed", "1",
              # its own run store (recording on, as in service), this scenario afresh, room for 100k
              "--data-dir", str(scenario_path.parent / f"store_{scenario_path.stem}"), "--fresh",
-             "--max-aircraft", str(MAX_AIRCRAFT)],
+             "--max-aircraft", str(MAX_AIRCRAFT)] + (["--paused"] if paused else []) + (["--step-process"] if step_process else []),
             cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
     def wait_ready(self) -> None:
@@ -216,28 +220,40 @@ def page_of_aircraft(client: httpx.Client, limit: int = 1000) -> dict[str, Any]:
             "total": int(response.headers.get("x-total-count", -1)), "status": response.status_code}
 
 
-def bench_size(n: int, rate: float, duration: float, workdir: Path) -> dict[str, Any]:
+def bench_size(n: int, rate: float, duration: float, workdir: Path, paused: bool = False,
+               step_process: bool = False) -> dict[str, Any]:
     scenario = traffic(n)
     path = workdir / f"bench_{n}.json"
     dump_scenario(scenario, path)
     callsigns = [a.callsign for a in scenario.aircraft]
-    server = ServerProcess(path, workdir / f"server_{n}.log")
+    server = ServerProcess(path, workdir / f"server_{n}.log", paused, step_process)
+    runner: dict[str, Any] | None = None
+    streams: list[dict[str, Any]] = []
     try:
         server.wait_ready()
         time.sleep(WARMUP_S)
         with httpx.Client(base_url=server.base, timeout=10.0) as client:
-            wall_before, before = at_next_step(client)
-            load = run_load(server.base, callsigns, rate, duration)
-            reported = client.get("/api/simulation").json()      # the service's own view, under load
-            wall_after, after = at_next_step(client)
-            streams = [stream_frames(server.base, "binary")]
-            if n <= JSON_STREAM_MAX:
-                streams.append(stream_frames(server.base, "json"))
+            if paused:                       # no steps, no frames: the commands' latency alone
+                load = run_load(server.base, callsigns, rate, duration)
+            else:
+                wall_before, before = at_next_step(client)
+                load = run_load(server.base, callsigns, rate, duration)
+                reported = client.get("/api/simulation").json()      # the service's own view, under load
+                wall_after, after = at_next_step(client)
+                streams = [stream_frames(server.base, "binary")]
+                if n <= JSON_STREAM_MAX:
+                    streams.append(stream_frames(server.base, "json"))
+                span = wall_after - wall_before
+                runner = {"sim_s": after["time"] - before["time"], "wall_s": span,
+                          "rtf": (after["time"] - before["time"]) / span, "steps": after["step"] - before["step"],
+                          "reported_rtf": reported["achieved_rtf"], "step_ms": reported["step_cost"]["ms_per_step"],
+                          "us_per_agent_step": reported["step_cost"]["us_per_agent_step"],
+                          "snapshot_ms": reported["step_cost"]["snapshot_ms"], "lagging": reported["lagging"],
+                          "error": after["error"]}
             page = page_of_aircraft(client)
             rss = server.rss_mb()
     finally:
         stop_s = server.stop()
-    span = wall_after - wall_before
     endpoints = {}
     for name in ENDPOINTS:
         values = np.array(load.latencies_ms[name]) if load.latencies_ms[name] else np.array([np.nan])
@@ -245,15 +261,8 @@ def bench_size(n: int, rate: float, duration: float, workdir: Path) -> dict[str,
                            "p50_ms": float(np.percentile(values, 50)), "p99_ms": float(np.percentile(values, 99)),
                            "max_ms": float(np.max(values))}
     return {
-        "aircraft": n, "rate_target": rate, "rate_achieved": load.sent / max(load.wall_s, 1e-9), "duration_s": duration,
-        "endpoints": endpoints,
-        "runner": {"sim_s": after["time"] - before["time"], "wall_s": span,
-                   "rtf": (after["time"] - before["time"]) / span, "steps": after["step"] - before["step"],
-                   "reported_rtf": reported["achieved_rtf"], "step_ms": reported["step_cost"]["ms_per_step"],
-                   "us_per_agent_step": reported["step_cost"]["us_per_agent_step"],
-                   "snapshot_ms": reported["step_cost"]["snapshot_ms"], "lagging": reported["lagging"],
-                   "error": after["error"]},
-        "streams": streams, "page": page, "rss_mb": rss,
+        "aircraft": n, "paused": paused, "step_process": step_process, "rate_target": rate, "rate_achieved": load.sent / max(load.wall_s, 1e-9),
+        "duration_s": duration, "endpoints": endpoints, "runner": runner, "streams": streams, "page": page, "rss_mb": rss,
         "shutdown_s": stop_s,
     }
 
@@ -274,6 +283,9 @@ def print_table(results: list[dict[str, Any]]) -> None:
           f"{'us/agent':>9} {'snap ms':>8} {'lagging':>7}  target")
     for r in results:
         u = r["runner"]
+        if u is None:
+            print(f"{r['aircraft']:>8}  {r['rate_achieved']:>6.1f}  paused: no steps")
+            continue
         verdict = "ok" if u["rtf"] >= TARGET_RTF and not u["lagging"] and u["error"] is None else "MISS"
         reported = "-" if u["reported_rtf"] is None else f"{u['reported_rtf']:.3f}"
         print(f"{r['aircraft']:>8}  {r['rate_achieved']:>6.1f} {u['sim_s']:>7.1f} {u['wall_s']:>7.2f} {u['rtf']:>6.3f} "
@@ -284,6 +296,9 @@ def print_table(results: list[dict[str, Any]]) -> None:
           f"{'page of':>7} {'ms':>7} {'bytes':>9}   {'RSS MB':>7}")
     for r in results:
         page = r["page"]
+        if not r["streams"]:
+            print(f"{r['aircraft']:>8}  {'-':<8} {'-':<6} {'':>12} {'':>10} {'':>10}   {page['limit']:>7} "
+                  f"{page['ms']:>7.1f} {page['bytes']:>9}   {r['rss_mb']:>7.0f}")
         for k, st in enumerate(r["streams"]):
             tail = (f"   {page['limit']:>7} {page['ms']:>7.1f} {page['bytes']:>9}   {r['rss_mb']:>7.0f}" if k == 0 else "")
             print(f"{r['aircraft']:>8}  {st['format']:<8} {st['kind']:<6} {st['bytes_per_frame']:>12.0f} "
@@ -299,14 +314,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate", type=float, default=200.0, help="requests per second")
     parser.add_argument("--duration", type=float, default=None, help="seconds of load per size")
     parser.add_argument("--sizes", type=int, nargs="+", default=None, help="traffic sizes (default 1000 10000 100000)")
+    parser.add_argument("--paused", action="store_true", help="load a paused service (no runner or stream figures)")
+    parser.add_argument("--step-process", action="store_true", help="the server steps in a child process")
     args = parser.parse_args(argv)
     sizes = args.sizes or ((1_000,) if args.quick else (1_000, 10_000, 100_000))
     duration = args.duration or (8.0 if args.quick else 20.0)
     results = []
     with tempfile.TemporaryDirectory(prefix="nfatc-bench-") as workdir:
         for n in sizes:
-            print(f"{n} aircraft: {args.rate:g} req/s for {duration:g} s ...", flush=True)
-            results.append(bench_size(n, args.rate, duration, Path(workdir)))
+            how = " (paused)" if args.paused else " (steps in a child process)" if args.step_process else ""
+            print(f"{n} aircraft: {args.rate:g} req/s for {duration:g} s{how} ...", flush=True)
+            results.append(bench_size(n, args.rate, duration, Path(workdir), args.paused, args.step_process))
     print_table(results)
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(results, indent=2), encoding="utf-8")

@@ -55,6 +55,9 @@ def _parser() -> argparse.ArgumentParser:
     store.add_argument("--fresh", action="store_true", help="start --scenario anew instead of resuming the last run")
     store.add_argument("--no-record", action="store_true", help="keep nothing (no store, nothing resumed)")
     serve.add_argument("--viewer-host", default=None, help="address the 3D viewer binds to (default: --host)")
+    serve.add_argument("--step-process", action="store_true",
+                       help="compute the runner's steps in a child process (the API never waits for the step's "
+                            "interpreter lock; for large worlds)")
     limits = serve.add_argument_group("limits")
     limits.add_argument("--max-aircraft", type=int, default=20_000, metavar="N",
                         help="aircraft one world may hold (loads and spawns beyond it are refused)")

@@ -166,7 +166,8 @@ def serve_command(args: argparse.Namespace) -> int:
         return _fail(f"cannot open the run store: {error}")
     try:
         service = SimulationService(scenario, speed=speed, paused=bool(args.paused), max_aircraft=args.max_aircraft,
-                                    max_uploads=args.max_uploads, store=store, fresh=bool(args.fresh))
+                                    max_uploads=args.max_uploads, store=store, fresh=bool(args.fresh),
+                                    step_process=bool(getattr(args, "step_process", False)))
     except (FieldError, OSError) as error:
         if store is not None:
             store.close()

@@ -62,6 +62,7 @@ from .models import MAX_STEP_COUNT, AircraftPatch, SimulationPatch
 from .pacing import Pacer, RunnerStats, StepMeter  # noqa: F401
 from .run_store import RunRecorder, RunStore, StoreError
 from .snapshot import Snapshot, build_snapshot, patch_snapshot
+from .step_worker import StepWorker
 
 logger = logging.getLogger("nfatc.service")
 
@@ -157,9 +158,12 @@ class SimulationService:
 
     def __init__(self, scenario: Scenario, speed: float | None = 1.0, paused: bool = False,
                  max_aircraft: int = DEFAULT_MAX_AIRCRAFT,
-                 max_uploads: int = MAX_UPLOADS, store: RunStore | None = None, fresh: bool = False):
+                 max_uploads: int = MAX_UPLOADS, store: RunStore | None = None, fresh: bool = False,
+                 step_process: bool = False):
         """``store``: record the run (events, commands, checkpoints, samples) and, unless ``fresh``,
-        resume the store's last run from its last checkpoint instead of starting ``scenario``."""
+        resume the store's last run from its last checkpoint instead of starting ``scenario``.
+        ``step_process``: the runner's steps are computed in a child process (server.step_worker),
+        so they never hold this process's interpreter lock while the API answers."""
         self._lock = threading.RLock()              # the simulation: held for a step or a command
         self._queue_lock = threading.Lock()         # the queue and the runner flag; taken after _lock
         self._queue: deque[Command] = deque()
@@ -172,6 +176,7 @@ class SimulationService:
         self._runner_error: str | None = None       # the last crash, while it is recent or the runner is down
         self._stepper: threading.Thread | None = None  # a caller doing a multi-step request step by step
         self._in_flight: _InFlight | None = None    # the runner's step being computed off the lock
+        self._worker = StepWorker() if step_process else None   # where the runner's steps are computed
         self._replaying = False                     # replaying journaled commands on an adopted fork
         self._touched: list[int] | None = None      # world rows the command being applied changed (only those)
         self._checkpoint_due = False                # a command asked for a checkpoint (coalesced)
@@ -354,6 +359,8 @@ class SimulationService:
     def close(self) -> None:
         """Stop the runner, write a last checkpoint and close the store (the run stays resumable)."""
         self.stop_runner()
+        if self._worker is not None:
+            self._worker.close()
         if self.store is None:
             return
         with self._lock:
@@ -459,8 +466,11 @@ class SimulationService:
         try:
             if hook is not None:
                 hook(work)
-            work.step()
-            check_world_finite(work)
+            if self._worker is not None:
+                work = self._worker.step(work)      # the same step, in the child process
+            else:
+                work.step()
+                check_world_finite(work)
         except Exception as caught:
             error = caught
         step_s = time.perf_counter() - started
