@@ -382,6 +382,8 @@ class SimulationService:
             self._meter.restart(self._sim.config.dt, self._speed)
             self._thread = threading.Thread(target=self._run, name="nfatc-runner", daemon=True)
             self._thread.start()
+            if self._worker is not None:      # its child starts meanwhile (~1 s), not at the first step
+                threading.Thread(target=self._worker.prestart, name="nfatc-step-worker-start", daemon=True).start()
 
     def request_shutdown(self) -> None:
         """The process is stopping: the runner and any multi-step request stop at the next step

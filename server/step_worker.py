@@ -13,6 +13,10 @@ derived candidate caches (rebuilt in the child from the neighbour cache, which c
 candidate pairs and the trajectories are the same as an inline step's).  At 10k aircraft that is
 about 6 MB each way.
 
+The child is started with multiprocessing's spawn method (never a fork of a process with threads),
+which imports the parent's main module again: a script that builds the service itself needs the
+usual ``if __name__ == "__main__":`` guard (``nfatc serve`` has it).
+
 A failing step raises here what it raised in the child (its traceback there added as a note; an
 exception that cannot cross the pipe comes as :class:`StepFailed`); a child that dies (killed,
 out of memory) raises :class:`StepWorkerDied`, and the next step starts a new child.  Either way the service pauses and logs, and the live world is untouched.
@@ -20,6 +24,7 @@ out of memory) raises :class:`StepWorkerDied`, and the next step starts a new ch
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import threading
 import traceback
@@ -27,6 +32,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from nav_core.engine import Simulation
+
+logger = logging.getLogger(__name__)
 
 # the engine's caches derived from the neighbour cache: rebuilt in the child, not sent
 DERIVED_FIELDS = ("_directed", "_directed_source", "_eligible", "_eligible_key", "_last_resort")
@@ -99,6 +106,13 @@ class StepWorker:
         with self._lock:
             if self._process is None:
                 self._start()
+
+    def prestart(self) -> None:
+        """start(), for a background thread: a failure is left to the first step to report."""
+        try:
+            self.start()
+        except Exception:                          # noqa: BLE001 - the step that needs it raises it
+            logger.warning("the step worker did not start; the first step will try again", exc_info=True)
 
     def step(self, work: Simulation) -> Simulation:
         """``work`` one step on, computed in the child: a new Simulation (``work`` is left as it was sent)."""
