@@ -96,9 +96,16 @@ class StepWorker:
         process = self._context.Process(target=_serve, args=(child,), name="nfatc-step-worker", daemon=True)
         process.start()
         child.close()
-        if not parent.poll(START_TIMEOUT) or parent.recv() != "ready":
+        try:
+            ready = parent.poll(START_TIMEOUT) and parent.recv() == "ready"
+        except (EOFError, OSError):             # it died while starting (e.g. an import failed)
+            ready = False
+        if not ready:
             process.kill()
-            raise StepWorkerDied(f"the step worker did not start within {START_TIMEOUT:g} s")
+            process.join(2.0)
+            parent.close()
+            raise StepWorkerDied(f"the step worker did not start within {START_TIMEOUT:g} s (exit code "
+                                 f"{process.exitcode})")
         self._process, self._connection = process, parent
 
     def start(self) -> None:
