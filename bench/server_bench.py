@@ -93,7 +93,8 @@ class ServerProcess:
              "--viewer-port", "0", "--scenario", str(scenario_path), "--speed", "1",
              # its own run store (recording on, as in service), this scenario afresh, room for 100k
              "--data-dir", str(scenario_path.parent / f"store_{scenario_path.stem}"), "--fresh",
-             "--max-aircraft", str(MAX_AIRCRAFT)] + (["--paused"] if paused else []) + (["--step-process"] if step_process else []),
+             "--max-aircraft", str(MAX_AIRCRAFT)]
+            + (["--paused"] if paused else []) + (["--step-process"] if step_process else []),
             cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
     def wait_ready(self) -> None:
@@ -261,8 +262,9 @@ def bench_size(n: int, rate: float, duration: float, workdir: Path, paused: bool
                            "p50_ms": float(np.percentile(values, 50)), "p99_ms": float(np.percentile(values, 99)),
                            "max_ms": float(np.max(values))}
     return {
-        "aircraft": n, "paused": paused, "step_process": step_process, "rate_target": rate, "rate_achieved": load.sent / max(load.wall_s, 1e-9),
-        "duration_s": duration, "endpoints": endpoints, "runner": runner, "streams": streams, "page": page, "rss_mb": rss,
+        "aircraft": n, "paused": paused, "step_process": step_process, "rate_target": rate,
+        "rate_achieved": load.sent / max(load.wall_s, 1e-9), "duration_s": duration, "endpoints": endpoints,
+        "runner": runner, "streams": streams, "page": page, "rss_mb": rss,
         "shutdown_s": stop_s,
     }
 
