@@ -7,7 +7,10 @@ fork; the service adopts it as before (the commands applied meanwhile are replay
 API threads then never share the interpreter lock with the step: the step's Python code holds it
 between numpy calls, and a request that needs it a dozen times waited behind it every time.
 
-What crosses the pipe (pickle): the fork without its event log (the child steps it with an empty
+What crosses (pickle, in a shared-memory block; only its name goes through the pipe, since a
+multi-megabyte message read from a pipe in 64-KB chunks waited for the interpreter lock at every
+chunk while the API threads were busy: a 1k-aircraft step took 0.2 s instead of 0.03): the fork
+without its event log (the child steps it with an empty
 log and sends back only the step's events, which are appended here) and without the engine's
 derived candidate caches (rebuilt in the child from the neighbour cache, which crosses, so the
 candidate pairs and the trajectories are the same as an inline step's).  At 10k aircraft that is
@@ -26,9 +29,12 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
+import pickle
 import threading
 import traceback
 from dataclasses import dataclass
+from multiprocessing.shared_memory import SharedMemory
 from typing import Any
 
 from nav_core.engine import Simulation
@@ -38,6 +44,7 @@ logger = logging.getLogger(__name__)
 # the engine's caches derived from the neighbour cache: rebuilt in the child, not sent
 DERIVED_FIELDS = ("_directed", "_directed_source", "_eligible", "_eligible_key", "_last_resort")
 START_TIMEOUT = 120.0        # s for a new child to import the engine and answer
+BLOCK_MIN = 1 << 20          # bytes: the smallest shared-memory block (grown by a quarter beyond a message)
 CLOSE_WAIT = 0.5             # s close() waits for a step in progress before it kills the child
 
 
@@ -55,29 +62,89 @@ class _Failure:
     traceback: str
 
 
+class _Channel:
+    """One process's side of the hand-over: the shared-memory block it writes (kept from step to step,
+    replaced by a larger one when a message outgrows it) and the other side's block, attached once.
+    Each side writes only after the other has read (the pipe's tickets alternate), and a step costs
+    two copies and two small pipe messages, not a dozen system calls, each of which waited for the
+    interpreter lock again while the API threads were busy."""
+
+    def __init__(self) -> None:
+        self._own: SharedMemory | None = None
+        self._other: SharedMemory | None = None
+
+    def put(self, value: Any) -> tuple[str, int]:
+        """``value`` pickled into this side's block; the ticket (name, size) the other side reads it by."""
+        data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+        if self._own is None or self._own.size < len(data):
+            _release(self._own)
+            self._own = SharedMemory(create=True, size=max(len(data) + len(data) // 4, BLOCK_MIN))
+        self._own.buf[:len(data)] = data
+        return self._own.name, len(data)
+
+    def take(self, ticket: tuple[str, int]) -> Any:
+        """What the other side put in its block (attached again only when it was replaced)."""
+        name, size = ticket
+        if self._other is None or self._other.name != name:
+            if self._other is not None:
+                self._other.close()
+            self._other = SharedMemory(name=name)
+        return pickle.loads(bytes(self._other.buf[:size]))
+
+    def close(self, unlink_other: bool = False) -> None:
+        """Unlink this side's block; detach from the other's (and unlink it: its owner died)."""
+        _release(self._own)
+        self._own = None
+        if self._other is not None:
+            self._other.close()
+            if unlink_other:
+                try:
+                    self._other.unlink()
+                except FileNotFoundError:
+                    pass
+            self._other = None
+
+
+def _release(block: SharedMemory | None) -> None:
+    if block is not None:
+        block.close()
+        block.unlink()
+
+
 def _serve(connection: Any) -> None:
     """The child's loop: receive a fork, step it, send it back (or the failure); None stops it."""
+    from nav_core import compiled
     from .service import check_world_finite      # the child imports the service's check, not its state
+    try:
+        compiled.warm_up()                       # before "ready": the first step does not load the kernels
+    except Exception:                            # noqa: BLE001 - as the service does: run on numpy
+        os.environ[compiled.KERNEL_ENV] = "numpy"
+    channel = _Channel()
     connection.send("ready")
-    while True:
-        try:
-            work = connection.recv()
-        except (EOFError, OSError):
-            return
-        if work is None:
-            return
-        try:
-            work.step()
-            check_world_finite(work)
-            for name in DERIVED_FIELDS:
-                setattr(work, name, None)
-            connection.send(work)
-        except Exception as error:                # noqa: BLE001 - every failure goes back to the service
-            trace = traceback.format_exc(limit=8)
+    try:
+        while True:
             try:
-                connection.send(_Failure(error, trace))
-            except Exception:                      # noqa: BLE001 - not picklable: its type and message
-                connection.send(_Failure(StepFailed(f"{type(error).__name__}: {error}"), trace))
+                ticket = connection.recv()
+            except (EOFError, OSError):
+                return
+            if ticket is None:
+                return
+            try:
+                work = channel.take(ticket)
+                work.step()
+                check_world_finite(work)
+                for name in DERIVED_FIELDS:
+                    setattr(work, name, None)
+                answer = channel.put(work)
+            except Exception as error:                # noqa: BLE001 - every failure goes back to the service
+                trace = traceback.format_exc(limit=8)
+                try:
+                    answer = channel.put(_Failure(error, trace))
+                except Exception:                      # noqa: BLE001 - not picklable: its type and message
+                    answer = channel.put(_Failure(StepFailed(f"{type(error).__name__}: {error}"), trace))
+            connection.send(answer)
+    finally:
+        channel.close()
 
 
 class StepWorker:
@@ -88,6 +155,7 @@ class StepWorker:
         self._lock = threading.Lock()
         self._process: Any = None
         self._connection: Any = None
+        self._channel = _Channel()
         self.steps = 0
         self.restarts = 0
 
@@ -132,8 +200,8 @@ class StepWorker:
             for name in DERIVED_FIELDS:
                 setattr(work, name, None)
             try:
-                self._connection.send(work)
-                reply = self._connection.recv()
+                self._connection.send(self._channel.put(work))
+                reply = self._channel.take(self._connection.recv())
             except (EOFError, OSError) as error:
                 self._stop_locked()
                 self.restarts += 1
@@ -167,6 +235,7 @@ class StepWorker:
             if process.is_alive():
                 process.kill()
                 process.join(2.0)
+        self._channel.close(unlink_other=True)      # a child that died could not unlink its block
 
     def close(self) -> None:
         """Stop the child (idempotent).  A step still in progress is not waited for: the child is
