@@ -12,8 +12,9 @@ Owns:
   * the filter geometry (the compiled side of ``nav_core.resolution``): :func:`nearest_approach`, the
     same signature and return value as ``resolution.nearest_approach`` (with ``breach_time`` and
     ``_threat_displacement`` fused in), and :func:`reduce_violations`, the same as
-    ``resolution.reduce_violations`` fused: per row and candidate, each pair's nearest approach in
-    registers reduced straight into the (rows, K) Violations, with no (P, K) arrays.  Its sum of
+    ``resolution.reduce_violations`` fused: per row, pair by pair, a loop over the candidates without
+    branches (so it compiles to vector instructions; the threat's displacements once per distinct
+    time) reduced straight into the (rows, K) Violations, with no (P, K) arrays.  Its sum of
     penalties is np.add.reduceat's, which is not a running sum: numpy 2 adds the run's first term to
     the pairwise sum of the rest (8 interleaved accumulators, split beyond 128 terms); ``_reduceat_sum``
     does the same, so the reduction agrees bit for bit.
@@ -829,110 +830,276 @@ def _reduceat_sum(a, start, stop):
     return a[start] + _pairwise_sum(a, start + 1, stop)
 
 
+def _first_equal(values, o, K, first):
+    """first[k] = the first k' <= k with values[o, k'] == values[o, k] (candidates that share a phase
+    end time share the threat's displacement there: computed once, copied, the same bits)."""
+    for k in range(K):
+        first[k] = k
+        t = values[o, k]
+        for q in range(k):
+            if values[o, q] == t:
+                first[k] = q
+                break
+
+
+def _breach_select(rx, ry, vx, vy, length, need2):
+    """_breach without branches (both outcomes computed, one selected: the same values), so that a
+    loop over candidates of it compiles to vector instructions; compiled with numpy's error model
+    (a division by a zero vv gives inf / NaN, which is never selected)."""
+    vv = vx * vx + vy * vy
+    rv = rx * vx + ry * vy
+    s = -rv / vv
+    s = s if vv > 0.0 else 0.0
+    s = _np_min(_np_max(s, 0.0), length)             # np.clip(s, 0, length)
+    cx = rx + vx * s
+    cy = ry + vy * s
+    c = rx * rx + ry * ry - need2
+    disc = rv * rv - vv * c
+    enter = (-rv - math.sqrt(_np_max(disc, 0.0))) / vv
+    entering = (vv > 0.0) & (disc >= 0.0) & (rv < 0.0) & (enter <= length)
+    entry = enter if entering else math.inf
+    entry = 0.0 if c <= 0.0 else entry
+    return cx * cx + cy * cy, entry
+
+
+def _turning_at(times, o, k, first, ax, ay, h, v, w, radius, cos_h, sin_h, cos_m, sin_m):
+    """A turning threat's displacement at candidate k's time times[o, k] into ax[k], ay[k]: copied from
+    the first candidate with the same time (first, _first_equal), else computed (_threat_at)."""
+    q = first[k]
+    if q < k:
+        ax[k] = ax[q]
+        ay[k] = ay[q]
+    else:
+        ax[k], ay[k] = _threat_at(times[o, k], h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
+
+
+def _threat_pair(p, o, K, t_mid, t_end, T, vjx, vjy, psi_j, speed_j, w_j, has_turn, first_mid, first_end, first_T,
+                 a1x, a1y, a2x, a2y, a3x, a3y):
+    """One threat's displacements at the phase ends of every candidate of its owner o, into (K,)
+    scratch (resolution._threat_displacement): straight at its sensed velocity, or along its
+    present turn for THREAT_TURN_MEMORY s at most, then straight, with the trigonometry once per
+    distinct time (first_*: _first_equal of the row).  True when the threat turns."""
+    if not has_turn:
+        ux = vjx[p]
+        uy = vjy[p]
+        for k in range(K):
+            tm = t_mid[o, k]
+            te = t_end[o, k]
+            TT = T[o, k]
+            a1x[k] = ux * tm
+            a1y[k] = uy * tm
+            a2x[k] = ux * te
+            a2y[k] = uy * te
+            a3x[k] = ux * TT
+            a3y[k] = uy * TT
+        return False
+    turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m = _threat_setup(p, True, psi_j, speed_j, w_j)
+    if not turning:
+        for k in range(K):
+            tm = t_mid[o, k]
+            te = t_end[o, k]
+            TT = T[o, k]
+            a1x[k] = (v * tm) * cos_h
+            a1y[k] = (v * tm) * sin_h
+            a2x[k] = (v * te) * cos_h
+            a2y[k] = (v * te) * sin_h
+            a3x[k] = (v * TT) * cos_h
+            a3y[k] = (v * TT) * sin_h
+        return False
+    for k in range(K):
+        _turning_at(t_mid, o, k, first_mid, a1x, a1y, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
+        _turning_at(t_end, o, k, first_end, a2x, a2y, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
+        _turning_at(T, o, k, first_T, a3x, a3y, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
+    return True
+
+
 def _violations_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, owner_row, starts, dx, dy, vjx, vjy,
                       need, separation, horizon, firm, has_firm, twice, has_twice, vel_x, vel_y, psi_j, speed_j,
                       w_j, has_turn, worst_weight, firm_weight, soon_offset, depth_offset, opening, v3x_row,
                       v3y_row, feasible, conflict_cost, firm_violated, end_ratio, clearance):
-    """Rows lo..hi-1 of resolution.reduce_violations fused: per row (its run starts[r]..starts[r+1], as
-    reduceat takes it) and candidate, every pair's nearest approach in registers, reduced on the fly
-    into the rows' (K,) outputs; penalties kept only for the row's run (the sum in np.add.reduceat's
-    order); scratch of the block's widest run."""
+    """Rows lo..hi-1 of resolution.reduce_violations fused: per row (its run starts[r]..starts[r+1],
+    every pair of it owned by the row: the wrapper checks), pair by pair, every candidate's nearest
+    approach (_pair_path's arithmetic in a branch-free loop over the candidates; the row's
+    per-candidate terms once per row, the threat's displacements once per pair and distinct time),
+    reduced on the fly into the row's (K,) outputs in pair order; the penalties of the row's run
+    kept, to be summed in np.add.reduceat's order."""
     rows = starts.shape[0]
     P = owner_row.shape[0]
-    width = 0
+    width = 1
     for r in range(lo, hi):
         stop = starts[r + 1] if r + 1 < rows else P
-        if stop <= starts[r]:                # reduceat: a run that does not advance is its first pair
-            stop = starts[r] + 1
         width = max(width, stop - starts[r])
-    penalty = np.empty(width)
-    # per pair of the run, once: the threat's turn, the distance now, whether it is already inside
-    turning_run = np.empty(width, dtype=np.bool_)
-    h_run = np.empty(width)
-    v_run = np.empty(width)
-    w_run = np.empty(width)
-    radius_run = np.empty(width)
-    cos_h_run = np.empty(width)
-    sin_h_run = np.empty(width)
-    cos_m_run = np.empty(width)
-    sin_m_run = np.empty(width)
-    d0_run = np.empty(width)
-    inside_run = np.empty(width, dtype=np.bool_)
+    penalty = np.empty((width, K))
+    column = np.empty(width)
+    first_mid = np.empty(K, dtype=np.int64)
+    first_end = np.empty(K, dtype=np.int64)
+    first_T = np.empty(K, dtype=np.int64)
+    a1x = np.empty(K)
+    a1y = np.empty(K)
+    a2x = np.empty(K)
+    a2y = np.empty(K)
+    a3x = np.empty(K)
+    a3y = np.empty(K)
+    # per candidate of the row: the phase ends, their inverse lengths, the own path (and doubled for
+    # equal-class pairs that each take half: own change of path counts twice)
+    tm_k = np.empty(K)
+    te_k = np.empty(K)
+    T_k = np.empty(K)
+    inv1 = np.empty(K)
+    inv2 = np.empty(K)
+    inv3 = np.empty(K)
+    mx1 = np.empty(K)
+    my1 = np.empty(K)
+    ex1 = np.empty(K)
+    ey1 = np.empty(K)
+    vx1 = np.empty(K)
+    vy1 = np.empty(K)
+    mx2 = np.empty(K)
+    my2 = np.empty(K)
+    ex2 = np.empty(K)
+    ey2 = np.empty(K)
+    vx2 = np.empty(K)
+    vy2 = np.empty(K)
+    any_violated = np.empty(K, dtype=np.bool_)
+    any_firm = np.empty(K, dtype=np.bool_)
+    worst = np.empty(K)
+    ratio_min = np.empty(K)
+    clear_min = np.empty(K)
     for r in range(lo, hi):
         s0 = starts[r]
         stop = starts[r + 1] if r + 1 < rows else P
-        if stop <= s0:
-            stop = s0 + 1
         n = stop - s0
+        o = owner_row[s0]
+        vx0 = vel_x[o] if has_twice else 0.0
+        vy0 = vel_y[o] if has_twice else 0.0
+        for k in range(K):
+            tm = t_mid[o, k]
+            te = t_end[o, k]
+            TT = T[o, k]
+            tm_k[k] = tm
+            te_k[k] = te
+            T_k[k] = TT
+            inv1[k] = 1.0 / tm if tm > 0 else 0.0
+            inv2[k] = 1.0 / (te - tm) if te > tm else 0.0
+            inv3[k] = 1.0 / (TT - te) if TT > te else 0.0
+            mx1[k] = mid_x[o, k]
+            my1[k] = mid_y[o, k]
+            ex1[k] = end_x[o, k]
+            ey1[k] = end_y[o, k]
+            vx1[k] = v3x_row[o, k]
+            vy1[k] = v3y_row[o, k]
+            mx2[k] = 2.0 * mid_x[o, k] - vx0 * tm
+            my2[k] = 2.0 * mid_y[o, k] - vy0 * tm
+            ex2[k] = 2.0 * end_x[o, k] - vx0 * te
+            ey2[k] = 2.0 * end_y[o, k] - vy0 * te
+            vx2[k] = 2.0 * v3x_row[o, k] - vx0
+            vy2[k] = 2.0 * v3y_row[o, k] - vy0
+            any_violated[k] = False
+            any_firm[k] = False
+            # _np_max(-inf, x) and _np_min(inf, x) are x (NaN included): the first pair's values
+            worst[k] = -math.inf
+            ratio_min[k] = math.inf
+            clear_min[k] = math.inf
+        shared = False
         for i in range(n):
             p = s0 + i
-            (turning_run[i], h_run[i], v_run[i], w_run[i], radius_run[i], cos_h_run[i], sin_h_run[i],
-             cos_m_run[i], sin_m_run[i]) = _threat_setup(p, has_turn, psi_j, speed_j, w_j)
-            d0 = dx[p] * dx[p] + dy[p] * dy[p]                  # dx ** 2 + dy ** 2
-            d0_run[i] = d0
-            inside_run[i] = d0 < need[p] * need[p]
+            if has_turn and not shared and abs(w_j[p]) > TURNING_RATE:
+                _first_equal(t_mid, o, K, first_mid)
+                _first_equal(t_end, o, K, first_end)
+                _first_equal(T, o, K, first_T)
+                shared = True
+            _threat_pair(p, o, K, t_mid, t_end, T, vjx, vjy, psi_j, speed_j, w_j, has_turn, first_mid, first_end,
+                         first_T, a1x, a1y, a2x, a2y, a3x, a3y)
+            recip = has_twice and twice[p]
+            if recip:
+                pmx, pmy, pex, pey, pvx, pvy = mx2, my2, ex2, ey2, vx2, vy2
+            else:
+                pmx, pmy, pex, pey, pvx, pvy = mx1, my1, ex1, ey1, vx1, vy1
+            is_firm = has_firm and firm[p]
+            pen_scale = firm_weight if is_firm else 1.0
+            r0x = dx[p]
+            r0y = dy[p]
+            n_p = need[p]
+            n2 = n_p * n_p
+            sep = separation[p]
+            Tp = horizon[p]
+            d0 = r0x * r0x + r0y * r0y                          # dx ** 2 + dy ** 2
+            root_d0 = math.sqrt(d0)
+            inside = d0 < n2
+            limit = d0 * opening
+            penalty_i = penalty[i]
+            _candidates_of_pair(K, r0x, r0y, n_p, n2, sep, Tp, root_d0, inside, limit, is_firm, pen_scale,
+                                soon_offset, depth_offset, tm_k, te_k, T_k, inv1, inv2, inv3,
+                                pmx, pmy, pex, pey, pvx, pvy, a1x, a1y, a2x, a2y, a3x, a3y,
+                                penalty_i, worst, ratio_min, clear_min, any_violated, any_firm)
         for k in range(K):
-            any_violated = False
-            any_firm = False
-            worst = 0.0
-            ratio_min = 0.0
-            clear_min = 0.0
             for i in range(n):
-                p = s0 + i
-                o = owner_row[p]
-                recip = has_twice and twice[p]
-                n_p = need[p]
-                n2 = n_p * n_p
-                best, entry, end = _pair_path(
-                    dx[p], dy[p], n2, t_mid[o, k], t_end[o, k], T[o, k],
-                    mid_x[o, k], mid_y[o, k], end_x[o, k],
-                    end_y[o, k], v3x_row[o, k], v3y_row[o, k], recip,
-                    vel_x[o] if recip else 0.0, vel_y[o] if recip else 0.0, vjx[p], vjy[p], has_turn,
-                    turning_run[i], h_run[i], v_run[i], w_run[i], radius_run[i], cos_h_run[i], sin_h_run[i],
-                    cos_m_run[i], sin_m_run[i])
-                root_best = math.sqrt(best)
-                root_end = math.sqrt(end)
-                sep = separation[p]
-                clear = root_best - sep                              # predicted nearest approach - r_ij
-                ratio = root_end / sep                               # where the look-ahead leaves it
-                inside = inside_run[i]
-                d0 = d0_run[i]
-                if inside:
-                    violated = (end < n2) or (best < d0 * opening)
-                else:
-                    violated = math.isfinite(entry)
-                pen = 0.0
-                if violated:
-                    if inside:
-                        soon = 1.0
-                        depth = ((_np_max(n_p - root_end, 0.0) + math.sqrt(d0)) - root_best) / n_p
-                    else:
-                        Tp = horizon[p]
-                        soon = 1.0 - _np_min(entry, Tp) / Tp
-                        depth = _np_max(n_p - root_best, 0.0) / n_p
-                    pen = (soon_offset + soon) * (depth_offset + depth)
-                    any_violated = True
-                if has_firm:
-                    if firm[p]:
-                        pen = pen * firm_weight
-                        if violated:
-                            any_firm = True
-                    else:
-                        pen = pen * 1.0
-                penalty[i] = pen
-                if i == 0:
-                    worst = pen
-                    ratio_min = ratio
-                    clear_min = clear
-                else:
-                    worst = _np_max(worst, pen)
-                    ratio_min = _np_min(ratio_min, ratio)
-                    clear_min = _np_min(clear_min, clear)
-            feasible[r, k] = not any_violated
-            firm_violated[r, k] = any_firm
-            conflict_cost[r, k] = _reduceat_sum(penalty, 0, n) + worst_weight * worst
-            end_ratio[r, k] = ratio_min
-            clearance[r, k] = clear_min
+                column[i] = penalty[i, k]
+            feasible[r, k] = not any_violated[k]
+            firm_violated[r, k] = any_firm[k]
+            conflict_cost[r, k] = _reduceat_sum(column, 0, n) + worst_weight * worst[k]
+            end_ratio[r, k] = ratio_min[k]
+            clearance[r, k] = clear_min[k]
+
+
+def _candidates_of_pair(K, r0x, r0y, n_p, n2, sep, Tp, root_d0, inside, limit, is_firm, pen_scale, soon_offset,
+                        depth_offset, tm_k, te_k, T_k, inv1, inv2, inv3, pmx, pmy, pex, pey, pvx, pvy,
+                        a1x, a1y, a2x, a2y, a3x, a3y, penalty, worst, ratio_min, clear_min, any_violated, any_firm):
+    """One pair under every candidate of its row (the inner loop of _violations_block, without
+    branches): the three phases' nearest approach and first breach, the penalty, and the running
+    reductions over the row's pairs."""
+    for k in range(K):
+        tm = tm_k[k]
+        te = te_k[k]
+        TT = T_k[k]
+        mx = pmx[k]
+        my = pmy[k]
+        ex = pex[k]
+        ey = pey[k]
+        j1x = a1x[k]
+        j1y = a1y[k]
+        j2x = a2x[k]
+        j2y = a2y[k]
+        # phase 1: chord 0 -> t_mid
+        best, entry = _breach_select(r0x, r0y, (mx - j1x) * inv1[k], (my - j1y) * inv1[k], tm, n2)
+        # phase 2: chord t_mid -> t_end
+        r1x = r0x + mx - j1x
+        r1y = r0y + my - j1y
+        d2, e2 = _breach_select(r1x, r1y, ((ex - mx) - (j2x - j1x)) * inv2[k], ((ey - my) - (j2y - j1y)) * inv2[k],
+                                te - tm, n2)
+        best = _np_min(best, d2)
+        entry = _np_min(entry, tm + e2)
+        # phase 3: straight on the new heading t_end -> T
+        r2x = r0x + ex - j2x
+        r2y = r0y + ey - j2y
+        v3x = pvx[k] - (a3x[k] - j2x) * inv3[k]
+        v3y = pvy[k] - (a3y[k] - j2y) * inv3[k]
+        d2, e3 = _breach_select(r2x, r2y, v3x, v3y, TT - te, n2)
+        fx = r2x + v3x * (TT - te)
+        fy = r2y + v3y * (TT - te)
+        best = _np_min(best, d2)
+        entry = _np_min(entry, te + e3)
+        end = fx * fx + fy * fy
+        root_best = math.sqrt(best)
+        root_end = math.sqrt(end)
+        clear = root_best - sep                              # predicted nearest approach - r_ij
+        ratio = root_end / sep                               # where the look-ahead leaves it
+        violated_in = (end < n2) | (best < limit)
+        violated_out = (entry - entry) == 0.0                # math.isfinite(entry)
+        violated = violated_in if inside else violated_out
+        depth_in = ((_np_max(n_p - root_end, 0.0) + root_d0) - root_best) / n_p
+        depth_out = _np_max(n_p - root_best, 0.0) / n_p
+        soon = 1.0 if inside else 1.0 - _np_min(entry, Tp) / Tp
+        depth = depth_in if inside else depth_out
+        pen = (soon_offset + soon) * (depth_offset + depth)
+        pen = pen if violated else 0.0
+        pen = pen * pen_scale
+        penalty[k] = pen
+        worst[k] = _np_max(worst[k], pen)
+        ratio_min[k] = _np_min(ratio_min[k], ratio)
+        clear_min[k] = _np_min(clear_min[k], clear)
+        any_violated[k] = any_violated[k] | violated
+        any_firm[k] = any_firm[k] | (violated & is_firm)
 
 
 def _reduce_violations(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, starts, dx,
@@ -984,12 +1151,15 @@ def _reduce_violations_par(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_spe
 _KERNELS = ("_np_min", "_np_max", "_runs_block", "_row_runs", "_pair_terms", "_forward_block", "_finish_block",
             "_field_forward", "_field_finish", "_rate_block", "_field_rate", "_other_block", "_other_rate", "_breach",
             "_threat_at", "_threat_setup", "_pair_path", "_own_velocity_block", "_own_velocity", "_nearest_block",
-            "_nearest_approach", "_pairwise_sum", "_reduceat_sum", "_violations_block", "_reduce_violations")
+            "_nearest_approach", "_pairwise_sum", "_reduceat_sum", "_first_equal", "_breach_select", "_turning_at", "_threat_pair",
+            "_candidates_of_pair",
+            "_violations_block", "_reduce_violations")
 _PARALLEL_KERNELS = ("_row_runs_par", "_field_forward_par", "_field_finish_par", "_field_rate_par", "_other_rate_par",
                      "_own_velocity_par", "_nearest_approach_par", "_reduce_violations_par")
 # per-kernel njit options beyond the common ones: the fused reduction divides as numpy does (by a
 # horizon or separation of 0: inf / NaN, as in the reference, not ZeroDivisionError)
-_NJIT_OPTIONS = {"_violations_block": {"error_model": "numpy"}, "_reduce_violations": {"error_model": "numpy"},
+_NJIT_OPTIONS = {"_violations_block": {"error_model": "numpy"}, "_breach_select": {"error_model": "numpy"},
+                 "_candidates_of_pair": {"error_model": "numpy"}, "_reduce_violations": {"error_model": "numpy"},
                  "_reduce_violations_par": {"error_model": "numpy"}}
 _compiled = {"done": False, "parallel": False}
 
@@ -1225,6 +1395,12 @@ def reduce_violations(own: tuple, owner_local: np.ndarray, starts: np.ndarray, d
         raise IndexError(f"owner_local must index the {R} rows of own")
     if P and owner.min() < 0:                 # numpy's negative indices
         owner = np.where(owner < 0, owner + R, owner)
+    counts = np.diff(runs, append=P)
+    if runs.size and (counts.min() < 1 or not np.array_equal(owner[runs[0]:], np.repeat(owner[runs], counts))):
+        # a run that does not advance (reduceat takes its first pair) or that mixes owners: the
+        # kernel reads one owner per run, so the numpy reference computes these
+        return res.reduce_violations(own, owner_local, starts, dx, dy, vjx, vjy, need, separation, horizon, firm,
+                                     reciprocal, velocity, threat_turn)
     twice, has_twice, vel_x, vel_y = _reciprocal_columns(reciprocal, velocity)
     has_firm = firm is not None
     firm_ = np.ascontiguousarray(firm, dtype=np.bool_) if has_firm else np.zeros(0, dtype=np.bool_)

@@ -618,6 +618,20 @@ def test_reduce_violations_follows_resolution_constants(monkeypatch):
     assert not np.array_equal(compiled.reduce_violations(*case).conflict_cost, base.conflict_cost)
 
 
+def test_reduce_violations_runs_the_kernel_does_not_take():
+    """A run that does not advance (np.add.reduceat then takes its first pair) or that mixes owners:
+    the kernel reads one owner per run, so the wrapper hands these to the numpy reference."""
+    rng = np.random.default_rng(4)
+    case = list(_long_rows_case(rng, np.array([2, 3, 2]), 5))
+    layouts = {"empty run": (np.array([0, 0, 1, 1, 1, 2, 2]), np.array([0, 2, 2])),
+               "mixed owners": (np.array([0, 1, 0, 1, 1, 2, 2]), np.array([0, 2, 5]))}
+    for name, (owner, starts) in layouts.items():
+        case[1], case[2] = owner.astype(np.int64), starts.astype(np.int64)
+        got = compiled.reduce_violations(*case)
+        assert_violations(got, _reference("numba", tuple(case)), tuple(case), exact=True)
+        assert_violations(got, _reference("numpy", tuple(case)), tuple(case), exact=False)
+
+
 def test_reduce_violations_bad_runs():
     rng = np.random.default_rng(2)
     case = list(_long_rows_case(rng, np.array([2, 3]), 4))
