@@ -878,7 +878,7 @@ def _threat_pair(p, o, K, t_mid, t_end, T, vjx, vjy, psi_j, speed_j, w_j, has_tu
     """One threat's displacements at the phase ends of every candidate of its owner o, into (K,)
     scratch (resolution._threat_displacement): straight at its sensed velocity, or along its
     present turn for THREAT_TURN_MEMORY s at most, then straight, with the trigonometry once per
-    distinct time (first_*: _first_equal of the row).  True when the threat turns."""
+    distinct time (first_*: _first_equal of the row)."""
     if not has_turn:
         ux = vjx[p]
         uy = vjy[p]
@@ -892,7 +892,7 @@ def _threat_pair(p, o, K, t_mid, t_end, T, vjx, vjy, psi_j, speed_j, w_j, has_tu
             a2y[k] = uy * te
             a3x[k] = ux * TT
             a3y[k] = uy * TT
-        return False
+        return
     turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m = _threat_setup(p, True, psi_j, speed_j, w_j)
     if not turning:
         for k in range(K):
@@ -905,12 +905,11 @@ def _threat_pair(p, o, K, t_mid, t_end, T, vjx, vjy, psi_j, speed_j, w_j, has_tu
             a2y[k] = (v * te) * sin_h
             a3x[k] = (v * TT) * cos_h
             a3y[k] = (v * TT) * sin_h
-        return False
+        return
     for k in range(K):
         _turning_at(t_mid, o, k, first_mid, a1x, a1y, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
         _turning_at(t_end, o, k, first_end, a2x, a2y, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
         _turning_at(T, o, k, first_T, a3x, a3y, h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
-    return True
 
 
 def _violations_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, owner_row, starts, dx, dy, vjx, vjy,
