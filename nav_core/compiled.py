@@ -591,22 +591,23 @@ def _other_rate_par(start, count, weight, dx, dy, vx, vy, a_G, block_rows):
 
 def _breach(rx, ry, vx, vy, length, need2):
     """One straight phase r(s) = r + v s, s in [0, length]: min |r(s)|^2 (closest point of approach)
-    and the first s with |r(s)|^2 < need2 (inf if none; 0 if already inside)."""
+    and the first s with |r(s)|^2 < need2 (inf if none; 0 if already inside).  Without branches (both
+    outcomes computed, one selected: resolution.breach_time's values), so that a loop over candidates
+    of it compiles to vector instructions; compiled with numpy's error model (a division by a zero vv
+    gives inf / NaN, which is never selected)."""
     vv = vx * vx + vy * vy
     rv = rx * vx + ry * vy
-    s = -rv / vv if vv > 0.0 else 0.0
+    s = -rv / vv
+    s = s if vv > 0.0 else 0.0
     s = _np_min(_np_max(s, 0.0), length)             # np.clip(s, 0, length)
     cx = rx + vx * s
     cy = ry + vy * s
     c = rx * rx + ry * ry - need2
     disc = rv * rv - vv * c
-    if c <= 0.0:
-        entry = 0.0
-    elif vv > 0.0 and disc >= 0.0 and rv < 0.0:
-        enter = (-rv - math.sqrt(_np_max(disc, 0.0))) / vv
-        entry = enter if enter <= length else math.inf
-    else:
-        entry = math.inf
+    enter = (-rv - math.sqrt(_np_max(disc, 0.0))) / vv
+    entering = (vv > 0.0) & (disc >= 0.0) & (rv < 0.0) & (enter <= length)
+    entry = enter if entering else math.inf
+    entry = 0.0 if c <= 0.0 else entry
     return cx * cx + cy * cy, entry
 
 
@@ -842,26 +843,6 @@ def _first_equal(values, o, K, first):
                 break
 
 
-def _breach_select(rx, ry, vx, vy, length, need2):
-    """_breach without branches (both outcomes computed, one selected: the same values), so that a
-    loop over candidates of it compiles to vector instructions; compiled with numpy's error model
-    (a division by a zero vv gives inf / NaN, which is never selected)."""
-    vv = vx * vx + vy * vy
-    rv = rx * vx + ry * vy
-    s = -rv / vv
-    s = s if vv > 0.0 else 0.0
-    s = _np_min(_np_max(s, 0.0), length)             # np.clip(s, 0, length)
-    cx = rx + vx * s
-    cy = ry + vy * s
-    c = rx * rx + ry * ry - need2
-    disc = rv * rv - vv * c
-    enter = (-rv - math.sqrt(_np_max(disc, 0.0))) / vv
-    entering = (vv > 0.0) & (disc >= 0.0) & (rv < 0.0) & (enter <= length)
-    entry = enter if entering else math.inf
-    entry = 0.0 if c <= 0.0 else entry
-    return cx * cx + cy * cy, entry
-
-
 def _turning_at(times, o, k, first, ax, ay, h, v, w, radius, cos_h, sin_h, cos_m, sin_m):
     """A turning threat's displacement at candidate k's time times[o, k] into ax[k], ay[k]: copied from
     the first candidate with the same time (first, _first_equal), else computed (_threat_at)."""
@@ -939,20 +920,11 @@ def _violations_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, ow
     a2y = np.empty(K)
     a3x = np.empty(K)
     a3y = np.empty(K)
-    # per candidate of the row: the phase ends, their inverse lengths, the own path (and doubled for
-    # equal-class pairs that each take half: own change of path counts twice)
-    tm_k = np.empty(K)
-    te_k = np.empty(K)
-    T_k = np.empty(K)
+    # per candidate of the row: the inverse phase lengths, and the own path doubled for equal-class
+    # pairs that each take half (own change of path counts twice)
     inv1 = np.empty(K)
     inv2 = np.empty(K)
     inv3 = np.empty(K)
-    mx1 = np.empty(K)
-    my1 = np.empty(K)
-    ex1 = np.empty(K)
-    ey1 = np.empty(K)
-    vx1 = np.empty(K)
-    vy1 = np.empty(K)
     mx2 = np.empty(K)
     my2 = np.empty(K)
     ex2 = np.empty(K)
@@ -975,18 +947,9 @@ def _violations_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, ow
             tm = t_mid[o, k]
             te = t_end[o, k]
             TT = T[o, k]
-            tm_k[k] = tm
-            te_k[k] = te
-            T_k[k] = TT
             inv1[k] = 1.0 / tm if tm > 0 else 0.0
             inv2[k] = 1.0 / (te - tm) if te > tm else 0.0
             inv3[k] = 1.0 / (TT - te) if TT > te else 0.0
-            mx1[k] = mid_x[o, k]
-            my1[k] = mid_y[o, k]
-            ex1[k] = end_x[o, k]
-            ey1[k] = end_y[o, k]
-            vx1[k] = v3x_row[o, k]
-            vy1[k] = v3y_row[o, k]
             mx2[k] = 2.0 * mid_x[o, k] - vx0 * tm
             my2[k] = 2.0 * mid_y[o, k] - vy0 * tm
             ex2[k] = 2.0 * end_x[o, k] - vx0 * te
@@ -1013,7 +976,7 @@ def _violations_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, ow
             if recip:
                 pmx, pmy, pex, pey, pvx, pvy = mx2, my2, ex2, ey2, vx2, vy2
             else:
-                pmx, pmy, pex, pey, pvx, pvy = mx1, my1, ex1, ey1, vx1, vy1
+                pmx, pmy, pex, pey, pvx, pvy = mid_x[o], mid_y[o], end_x[o], end_y[o], v3x_row[o], v3y_row[o]
             is_firm = has_firm and firm[p]
             pen_scale = firm_weight if is_firm else 1.0
             r0x = dx[p]
@@ -1028,7 +991,7 @@ def _violations_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, ow
             limit = d0 * opening
             penalty_i = penalty[i]
             _candidates_of_pair(K, r0x, r0y, n_p, n2, sep, Tp, root_d0, inside, limit, is_firm, pen_scale,
-                                soon_offset, depth_offset, tm_k, te_k, T_k, inv1, inv2, inv3,
+                                soon_offset, depth_offset, t_mid[o], t_end[o], T[o], inv1, inv2, inv3,
                                 pmx, pmy, pex, pey, pvx, pvy, a1x, a1y, a2x, a2y, a3x, a3y,
                                 penalty_i, worst, ratio_min, clear_min, any_violated, any_firm)
         for k in range(K):
@@ -1060,11 +1023,11 @@ def _candidates_of_pair(K, r0x, r0y, n_p, n2, sep, Tp, root_d0, inside, limit, i
         j2x = a2x[k]
         j2y = a2y[k]
         # phase 1: chord 0 -> t_mid
-        best, entry = _breach_select(r0x, r0y, (mx - j1x) * inv1[k], (my - j1y) * inv1[k], tm, n2)
+        best, entry = _breach(r0x, r0y, (mx - j1x) * inv1[k], (my - j1y) * inv1[k], tm, n2)
         # phase 2: chord t_mid -> t_end
         r1x = r0x + mx - j1x
         r1y = r0y + my - j1y
-        d2, e2 = _breach_select(r1x, r1y, ((ex - mx) - (j2x - j1x)) * inv2[k], ((ey - my) - (j2y - j1y)) * inv2[k],
+        d2, e2 = _breach(r1x, r1y, ((ex - mx) - (j2x - j1x)) * inv2[k], ((ey - my) - (j2y - j1y)) * inv2[k],
                                 te - tm, n2)
         best = _np_min(best, d2)
         entry = _np_min(entry, tm + e2)
@@ -1073,7 +1036,7 @@ def _candidates_of_pair(K, r0x, r0y, n_p, n2, sep, Tp, root_d0, inside, limit, i
         r2y = r0y + ey - j2y
         v3x = pvx[k] - (a3x[k] - j2x) * inv3[k]
         v3y = pvy[k] - (a3y[k] - j2y) * inv3[k]
-        d2, e3 = _breach_select(r2x, r2y, v3x, v3y, TT - te, n2)
+        d2, e3 = _breach(r2x, r2y, v3x, v3y, TT - te, n2)
         fx = r2x + v3x * (TT - te)
         fy = r2y + v3y * (TT - te)
         best = _np_min(best, d2)
@@ -1150,14 +1113,14 @@ def _reduce_violations_par(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_spe
 _KERNELS = ("_np_min", "_np_max", "_runs_block", "_row_runs", "_pair_terms", "_forward_block", "_finish_block",
             "_field_forward", "_field_finish", "_rate_block", "_field_rate", "_other_block", "_other_rate", "_breach",
             "_threat_at", "_threat_setup", "_pair_path", "_own_velocity_block", "_own_velocity", "_nearest_block",
-            "_nearest_approach", "_pairwise_sum", "_reduceat_sum", "_first_equal", "_breach_select", "_turning_at", "_threat_pair",
+            "_nearest_approach", "_pairwise_sum", "_reduceat_sum", "_first_equal", "_turning_at", "_threat_pair",
             "_candidates_of_pair",
             "_violations_block", "_reduce_violations")
 _PARALLEL_KERNELS = ("_row_runs_par", "_field_forward_par", "_field_finish_par", "_field_rate_par", "_other_rate_par",
                      "_own_velocity_par", "_nearest_approach_par", "_reduce_violations_par")
 # per-kernel njit options beyond the common ones: the fused reduction divides as numpy does (by a
 # horizon or separation of 0: inf / NaN, as in the reference, not ZeroDivisionError)
-_NJIT_OPTIONS = {"_violations_block": {"error_model": "numpy"}, "_breach_select": {"error_model": "numpy"},
+_NJIT_OPTIONS = {"_violations_block": {"error_model": "numpy"}, "_breach": {"error_model": "numpy"},
                  "_candidates_of_pair": {"error_model": "numpy"}, "_reduce_violations": {"error_model": "numpy"},
                  "_reduce_violations_par": {"error_model": "numpy"}}
 _compiled = {"done": False, "parallel": False}
