@@ -45,6 +45,7 @@ import numpy as np
 
 from nav_core.generator import random_sector
 from nav_core.scenario import Scenario, dump_scenario
+from server.timing import server_duration_ms
 
 REPO = Path(__file__).resolve().parent.parent
 HOST = "127.0.0.1"
@@ -64,6 +65,8 @@ MIX = (0.5, 0.25, 0.25)
 @dataclass
 class LoadResult:
     latencies_ms: dict[str, list[float]] = field(default_factory=lambda: {name: [] for name in ENDPOINTS})
+    # the service's own share of each (its Server-Timing header): without the load generator's threads
+    service_ms: dict[str, list[float]] = field(default_factory=lambda: {name: [] for name in ENDPOINTS})
     errors: dict[str, int] = field(default_factory=lambda: {name: 0 for name in ENDPOINTS})
     sent: int = 0
     wall_s: float = 0.0
@@ -165,13 +168,16 @@ def run_load(base: str, callsigns: list[str], rate: float, duration: float, seed
                 else:
                     response = client.patch(f"/api/aircraft/{callsign}", json={"priority": priority})
                 ok = response.status_code == 200
+                served_ms = server_duration_ms(response.headers.get("server-timing"))
             except httpx.HTTPError:
-                ok = False
+                ok, served_ms = False, None
             elapsed_ms = 1e3 * (time.perf_counter() - sent)
             with lock:
                 result.sent += 1
                 if ok:
                     result.latencies_ms[endpoint].append(elapsed_ms)
+                    if served_ms is not None:
+                        result.service_ms[endpoint].append(served_ms)
                 else:
                     result.errors[endpoint] += 1
 
@@ -258,9 +264,12 @@ def bench_size(n: int, rate: float, duration: float, workdir: Path, paused: bool
     endpoints = {}
     for name in ENDPOINTS:
         values = np.array(load.latencies_ms[name]) if load.latencies_ms[name] else np.array([np.nan])
+        served = np.array(load.service_ms[name]) if load.service_ms[name] else np.array([np.nan])
         endpoints[name] = {"count": len(load.latencies_ms[name]), "errors": load.errors[name],
                            "p50_ms": float(np.percentile(values, 50)), "p99_ms": float(np.percentile(values, 99)),
-                           "max_ms": float(np.max(values))}
+                           "max_ms": float(np.max(values)),
+                           "service_p50_ms": float(np.percentile(served, 50)),
+                           "service_p99_ms": float(np.percentile(served, 99))}
     return {
         "aircraft": n, "paused": paused, "step_process": step_process, "rate_target": rate,
         "rate_achieved": load.sent / max(load.wall_s, 1e-9), "duration_s": duration, "endpoints": endpoints,
@@ -271,15 +280,21 @@ def bench_size(n: int, rate: float, duration: float, workdir: Path, paused: bool
 
 def print_table(results: list[dict[str, Any]]) -> None:
     print()
-    print(f"{'aircraft':>8}  {'endpoint':<26} {'n':>5} {'err':>4} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}  target")
+    print("(p50 / p99 / max: at the client, the load generator's threads included; svc p50 / p99: the\n"
+          " service's own time, its Server-Timing header. The target is judged on the client's p99.)")
+    print(f"{'aircraft':>8}  {'endpoint':<26} {'n':>5} {'err':>4} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
+          f"{'svc p50':>8} {'svc p99':>8}  target")
     for r in results:
         for name, e in r["endpoints"].items():
             limit = TARGET_P99_MS_1K if r["aircraft"] <= 1000 else \
                 TARGET_PATCH_P99_MS_10K if r["aircraft"] <= 10_000 and name.startswith("PATCH") else None
             target = "-" if limit is None else f"p99 < {limit:g} ms"
             verdict = "" if limit is None else ("  ok" if e["p99_ms"] < limit and not e["errors"] else "  MISS")
+            if limit is not None:
+                verdict += "  (svc ok)" if e.get("service_p99_ms", math.inf) < limit else "  (svc MISS)"
             print(f"{r['aircraft']:>8}  {name:<26} {e['count']:>5} {e['errors']:>4} {e['p50_ms']:>8.2f} "
-                  f"{e['p99_ms']:>8.2f} {e['max_ms']:>8.2f}  {target}{verdict}")
+                  f"{e['p99_ms']:>8.2f} {e['max_ms']:>8.2f} {e.get('service_p50_ms', math.nan):>8.2f} "
+                  f"{e.get('service_p99_ms', math.nan):>8.2f}  {target}{verdict}")
     print()
     print(f"{'aircraft':>8}  {'req/s':>6} {'sim s':>7} {'wall s':>7} {'RTF':>6} {'svc RTF':>7} {'step ms':>8} "
           f"{'us/agent':>9} {'snap ms':>8} {'lagging':>7}  target")

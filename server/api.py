@@ -32,6 +32,7 @@ from nav_core.scenario import Scenario, ScenarioError
 from .models import (ERRORS, AircraftPatch, AircraftPatchResult, AircraftState, EventsPage, FieldGrid, Health,
                      LoadRequest, ModeName, Removed, RunState, ScenarioInfo, SimulationPatch, SimulationState,
                      SpawnRequest, StatusName, StepRequest, ViewerInfo)
+from .asgi import HTTPMiddleware
 from .errors import validation_problems
 from .limits import DEFAULT_MAX_BODY, BodySizeLimit
 from .runs_api import runs_router
@@ -39,6 +40,7 @@ from .service import ConflictError, FieldError, NotFoundError, ServiceBusy, Simu
 from .security import AccessPolicy, install_security
 from .snapshot import Snapshot
 from .stream_codec import BinaryStreamEncoder, detail_summary
+from .timing import ServerTiming
 
 logger = logging.getLogger("nfatc.api")
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
@@ -441,17 +443,11 @@ def _stream_route(app: FastAPI, service: SimulationService) -> None:
             watcher.cancel()
 
 
-class ClientIdentity:
+class ClientIdentity(HTTPMiddleware):
     """ASGI middleware: the address of the client sending a request, for the service's audit trail
     (``request_client``; the routes' worker threads see it through the copied context)."""
 
-    def __init__(self, app: Any) -> None:
-        self.app = app
-
-    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
+    async def handle(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
         client = scope.get("client")
         token = request_client.set(f"{client[0]}:{client[1]}" if client else None)
         try:
@@ -540,6 +536,7 @@ def create_app(service: SimulationService, viewer_port: int | None = None,
     _document_scenario_bodies(app)
     if policy is not None:
         install_security(app, policy, console_index=WEB_DIR / "index.html")
+    app.add_middleware(ServerTiming)          # outermost: every layer and the route inside its clock
     if WEB_DIR.is_dir():
         app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="console")
     return app

@@ -10,28 +10,22 @@ per request) belong to the service and the scenario catalogue that enforce them.
 from __future__ import annotations
 
 import json
-from typing import Any, Awaitable, Callable
 
-Scope = dict[str, Any]
-Message = dict[str, Any]
-Receive = Callable[[], Awaitable[Message]]
-Send = Callable[[Message], Awaitable[None]]
-ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from .asgi import HTTPMiddleware
 
 DEFAULT_MAX_BODY = 16 * 1024 * 1024     # bytes: an inline scenario of 20k aircraft is about 4 MB of JSON
 
 
-class BodySizeLimit:
+class BodySizeLimit(HTTPMiddleware):
     """413 for an HTTP request whose body exceeds ``max_bytes`` (declared or counted)."""
 
     def __init__(self, app: ASGIApp, max_bytes: int = DEFAULT_MAX_BODY):
-        self.app = app
+        super().__init__(app)
         self.max_bytes = int(max_bytes)
 
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
         declared = _content_length(scope)
         if declared is not None and declared > self.max_bytes:
             await self._refuse(send, f"{declared} bytes declared")

@@ -18,7 +18,8 @@ that dies (``kill -9``, a crash) loses nothing that was committed, because the f
 operating system's page cache and SQLite replays the log on the next open.  A power loss or a kernel
 crash may lose the last transactions committed since the previous fsync (never corrupts the file);
 ``synchronous=FULL`` would close that window at the cost of an fsync per commit.  Every batch of
-writes is one transaction: it lands completely or not at all.
+writes is one transaction: it lands completely or not at all (a batch of nothing but appended
+records and bulk writes is two: the records, then the samples and checkpoints; see Threads).
 
 One process writes a store at a time: an exclusive lock on ``<file>.lock`` is held while it is open
 (the ids of runs and commands are allocated in that process); the OS releases it if the process dies.
@@ -32,7 +33,10 @@ checkpoint for the writer, so a commit never waits behind a checkpoint being enc
 checkpoints of one run waiting for it, only the newest is encoded (a run resumes from its newest).
 :meth:`RunStore.flush` waits until everything submitted before it is committed, checkpoints
 included; ``flush(records_only=True)`` (an operator's command being acknowledged) only for the
-records, events and samples: a checkpoint still being encoded lands after it.  Reads open their
+records, events and audit rows: the writer commits those of a batch first and releases such a flush
+before it prepares and commits the batch's samples and checkpoints (at 10k aircraft a sample's
+encoding and a checkpoint's commit held the acknowledgement up to ~50 ms), and a checkpoint still
+being encoded lands after it too.  Reads open their
 own read-only connections: WAL lets them run concurrently with the writer and see only committed
 transactions.
 
@@ -193,16 +197,23 @@ class ScenarioRecord:
 @dataclass
 class _Write:
     """One queued write: ``prepare`` (run on the writer thread, outside the transaction) returns the
-    statements; ``progress`` (run_id, t, step) advances the run's last t/step."""
+    statements; ``progress`` (run_id, t, step) advances the run's last t/step.  ``kind`` lets the
+    writer commit a batch's appended records (events, audit rows: ``RECORD``) ahead of its bulk
+    writes (samples, checkpoints: ``BULK``); any other write keeps the batch in order."""
 
     prepare: Callable[[], list[tuple[str, list[tuple[Any, ...]]]]]
     progress: tuple[int, float, int] | None = None
+    kind: str = "ordered"
+
+
+RECORD, BULK = "record", "bulk"
 
 
 @dataclass
 class _Flush:
     done: threading.Event
     error: StoreError | None = None
+    records_only: bool = False      # released once the records before it are committed
 
 
 _STOP = object()
@@ -570,7 +581,7 @@ class RunStore(RunReader):
 
         progress = None if last.get("t") is None or last.get("step") is None else \
             (run_id, float(last["t"]), int(last["step"]))
-        self._submit(_Write(prepare, progress))
+        self._submit(_Write(prepare, progress, kind=RECORD))
 
     def add_command(self, run_id: int, *, seq_hint: int | None, t: float | None, step: int | None, name: str,
                     source: str, client: str | None, params: dict[str, Any], ok: bool,
@@ -584,7 +595,7 @@ class RunStore(RunReader):
                int(record.ok), message)
         self._submit(_Write(lambda: [("INSERT INTO commands (id, run_id, seq_hint, wall_time, t, step, name, source, "
                                       "client, params, ok, message) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                                      [row])]))
+                                      [row])], kind=RECORD))
         return record
 
     def add_checkpoint(self, run_id: int, t: float, step: int, blob: bytes | Callable[[], bytes]) -> None:
@@ -612,7 +623,7 @@ class RunStore(RunReader):
                      "(SELECT id FROM checkpoints WHERE run_id = ? ORDER BY id DESC LIMIT ?)",
                      [(run_id, run_id, CHECKPOINTS_KEPT)])]
 
-        return _Write(prepare, (run_id, float(t), int(step)))
+        return _Write(prepare, (run_id, float(t), int(step)), kind=BULK)
 
     def _encode_loop(self) -> None:
         """The checkpoint encoder: encodes in order and hands each result (and each flush marker, so
@@ -668,7 +679,7 @@ class RunStore(RunReader):
                      f"VALUES ({', '.join('?' * (4 + len(SAMPLE_FIELDS)))})",
                      [(run_id, float(t), int(step), n, callsigns, *packed)])]
 
-        self._submit(_Write(prepare, (run_id, float(t), int(step))))
+        self._submit(_Write(prepare, (run_id, float(t), int(step)), kind=BULK))
 
     def put_scenario(self, name: str, scenario: dict[str, Any], source: str) -> None:
         """Store (or replace) a scenario by name; returns once it is committed."""
@@ -684,7 +695,7 @@ class RunStore(RunReader):
         """Block until everything submitted before this call is committed (``records_only``: but the
         checkpoints still being encoded).  Raises StoreError if a write failed since the last flush,
         TimeoutError if the writer did not get there in time."""
-        marker = _Flush(threading.Event())
+        marker = _Flush(threading.Event(), records_only=records_only)
         if self._closed:
             raise StoreError("the run store is closed")
         (self._queue if records_only else self._encodes).put(marker)
@@ -720,27 +731,43 @@ class RunStore(RunReader):
                     items.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
-            statements: list[tuple[str, list[tuple[Any, ...]]]] = []
-            progress: dict[int, tuple[float, int]] = {}
-            for item in items:
-                if item is _STOP:
-                    stop = True
-                elif isinstance(item, _Write):
-                    try:
-                        statements.extend(item.prepare())
-                    except Exception as error:   # a bad value or a failing encoder: that write only
-                        self._pending_error = StoreError(f"a run store write was dropped: {error!r}")
-                        continue
-                    if item.progress is not None:
-                        run_id, t, step = item.progress
-                        if run_id not in progress or t >= progress[run_id][0]:
-                            progress[run_id] = (t, step)
-            if statements:
-                self._commit(statements, progress)
-            for item in items:
-                if isinstance(item, _Flush):
-                    item.error, self._pending_error = self._pending_error, None
-                    item.done.set()
+            stop = any(item is _STOP for item in items)
+            writes = [item for item in items if isinstance(item, _Write)]
+            markers = [item for item in items if isinstance(item, _Flush)]
+            if all(write.kind in (RECORD, BULK) for write in writes):
+                # an acknowledged command waits for its audit row, not for the second's trajectory
+                # sample or a checkpoint queued ahead of it (megabytes at 10k aircraft): commit the
+                # appended records first and release a records-only flush before the bulk writes
+                self._commit_writes([write for write in writes if write.kind == RECORD])
+                self._release([marker for marker in markers if marker.records_only])
+                self._commit_writes([write for write in writes if write.kind == BULK])
+                self._release([marker for marker in markers if not marker.records_only])
+            else:
+                self._commit_writes(writes)
+                self._release(markers)
+
+    def _commit_writes(self, writes: list[_Write]) -> None:
+        """Prepare ``writes`` (a failing one is dropped and reported at the next flush) and commit
+        them in one transaction."""
+        statements: list[tuple[str, list[tuple[Any, ...]]]] = []
+        progress: dict[int, tuple[float, int]] = {}
+        for write in writes:
+            try:
+                statements.extend(write.prepare())
+            except Exception as error:   # a bad value or a failing encoder: that write only
+                self._pending_error = StoreError(f"a run store write was dropped: {error!r}")
+                continue
+            if write.progress is not None:
+                run_id, t, step = write.progress
+                if run_id not in progress or t >= progress[run_id][0]:
+                    progress[run_id] = (t, step)
+        if statements:
+            self._commit(statements, progress)
+
+    def _release(self, markers: list[_Flush]) -> None:
+        for marker in markers:
+            marker.error, self._pending_error = self._pending_error, None
+            marker.done.set()
 
     def _commit(self, statements: list[tuple[str, list[tuple[Any, ...]]]],
                 progress: dict[int, tuple[float, int]]) -> None:

@@ -28,6 +28,7 @@ from .security import (AccessPolicy, TokenRedactingFilter, build_policy, check_t
                        origins_of)
 from .run_store import RunStore, StoreError, store_path
 from .service import FieldError, SimulationService, check_speed
+from .timing import tune_interpreter
 from .viewer_api import install_viewer_link
 
 logger = logging.getLogger("nfatc.serve")
@@ -177,6 +178,7 @@ def serve_command(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     _warm_kernels()
+    tune_interpreter()          # a request waits less for the interpreter lock behind a step
     import uvicorn
 
     stop_requested = False

@@ -509,11 +509,14 @@ class SimulationService:
         self._replaying = True
         try:
             for command in journal:
-                saved = work.checkpoint()
+                # a command that takes no undo copy validates before it changes anything (patch_aircraft;
+                # at 10k aircraft a whole-world copy per replayed command held the lock up to 0.15 s)
+                saved = work.checkpoint() if command.undo else None
                 try:
                     command.apply()
                 except Exception as error:          # e.g. its aircraft left the sector in that step
-                    work.restore(saved)
+                    if saved is not None:
+                        work.restore(saved)
                     void.append({"type": "command_void", "command": command.name, "source": command.source,
                                  "params": dict(command.params), "message": f"{type(error).__name__}: {error}"})
                 if command.name in CHECKPOINTED_COMMANDS:

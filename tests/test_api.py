@@ -17,6 +17,7 @@ from fastapi.testclient import TestClient
 from nav_core.scenario import load_scenario
 from server.api import WEB_DIR, create_app, validation_problems
 from server.service import SimulationService
+from server.timing import server_duration_ms
 
 JSON = {"content-type": "application/json"}
 
@@ -46,6 +47,21 @@ def spawn_body(**changes: Any) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------- reads
+def test_every_response_says_how_long_the_service_took(client: TestClient) -> None:
+    """Server-Timing: app;dur=<ms> on answers, errors and the fallback alike (one header each)."""
+    callsign = client.get("/api/aircraft").json()[0]["callsign"]
+    for response in (client.get("/api/health"), client.patch(f"/api/aircraft/{callsign}", json={"priority": 2}),
+                     client.patch("/api/aircraft/NOPE", json={"priority": 2}), client.get("/api/no/such/path"),
+                     client.patch(f"/api/aircraft/{callsign}", json={"priority": -1})):
+        values = response.headers.get_list("server-timing")
+        assert len(values) == 1, (response.status_code, values)
+        duration = server_duration_ms(values[0])
+        assert duration is not None and 0.0 <= duration < 60_000.0, values
+    assert server_duration_ms(None) is None and server_duration_ms("db;dur=3") is None
+    assert server_duration_ms('db;dur=3, app;desc="x";dur="12.5"') == 12.5
+    assert server_duration_ms("app;dur=abc") is None
+
+
 def test_health_and_viewer_and_docs(client: TestClient) -> None:
     assert client.get("/api/health").json() == {"status": "ok", "step": 0, "time": 0.0, "problems": []}
     assert client.get("/api/viewer").json() == {"port": 8123}

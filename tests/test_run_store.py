@@ -28,7 +28,7 @@ from nav_core.scenario import build_simulation, load_scenario
 from nav_core.state import ARRAY_FIELDS
 from server.api import install_error_handlers
 from server.checkpoint_codec import (FORMAT_VERSION, MAGIC, CheckpointError, decode_simulation, encode_simulation)
-from server.run_store import CHECKPOINTS_KEPT, RunRecorder, RunStore, StoreCorruptError, StoreError
+from server.run_store import BULK, CHECKPOINTS_KEPT, RunRecorder, RunStore, StoreCorruptError, StoreError, _Write
 from server.runs_api import runs_router
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -268,6 +268,46 @@ def test_a_command_flush_does_not_wait_for_a_checkpoint_being_encoded(store: Run
     release.set()
     store.flush(timeout=10)
     assert store.last_checkpoint(run) == (1.0, 1, b"late checkpoint")
+
+
+def test_a_command_flush_does_not_wait_for_the_bulk_writes_queued_ahead_of_it(store: RunStore) -> None:
+    """A trajectory sample queued before an audit row, in the same batch of the writer: the audit
+    row is committed and the records-only flush released before the sample is prepared; a full
+    flush still waits for it, and nothing is lost."""
+    run = store.start_run("r", {}, "api")
+    store.flush()
+    writer_busy, release_writer, sample_started, release_sample = (threading.Event() for _ in range(4))
+
+    def busy_write() -> list:                  # holds the writer, so that the next three queue up together
+        writer_busy.set()
+        assert release_writer.wait(10)
+        return []
+
+    def slow_sample() -> list:
+        sample_started.set()
+        assert release_sample.wait(10)
+        return [("INSERT INTO samples (run_id, t, step, n, callsign, x, y, heading, speed, priority, mode, "
+                 "status) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [(run, 1.0, 1, 0, *([b""] * 8))])]
+
+    store._submit(_Write(busy_write))
+    assert writer_busy.wait(5)
+    store._submit(_Write(slow_sample, (run, 1.0, 1), kind=BULK))
+    store.add_command(run, seq_hint=None, t=1.0, step=1, name="patch_aircraft", source="api", client=None,
+                      params={"callsign": "A1"}, ok=True)
+    acknowledged = threading.Event()
+    flusher = threading.Thread(target=lambda: (store.flush(timeout=10, records_only=True), acknowledged.set()))
+    flusher.start()
+    time.sleep(0.1)                             # the flush marker is queued behind the two writes
+    release_writer.set()
+    assert acknowledged.wait(5), "the records-only flush waited for the sample queued ahead of it"
+    assert sample_started.wait(5) and len(store.commands(run)[0]) == 1
+    with pytest.raises(TimeoutError):
+        store.flush(timeout=0.2)                # a full flush waits for the sample
+    release_sample.set()
+    store.flush(timeout=10)
+    flusher.join(5)
+    with sqlite3.connect(store.path) as db:
+        assert db.execute("SELECT count(*) FROM samples WHERE run_id = ?", (run,)).fetchone()[0] == 1
 
 
 def test_checkpoints_waiting_behind_a_newer_one_of_the_same_run_are_not_encoded(store: RunStore) -> None:
