@@ -511,6 +511,7 @@ class RunStore(RunReader):
         self._encodes: queue.Queue[Any] = queue.Queue(maxsize=ENCODE_QUEUE_LIMIT)
         self.checkpoints_coalesced = 0   # checkpoints not encoded: a newer one of the run was waiting
         self._encoding = 0               # checkpoints handed to the encoder and not yet encoded or skipped
+        self.last_encode_seconds = 0.0   # wall time the last checkpoint took to encode
         self._encoding_lock = threading.Lock()
         self._encoder = threading.Thread(target=self._encode_loop, name="run-store-encoder", daemon=True)
         self._encoder.start()
@@ -652,7 +653,10 @@ class RunStore(RunReader):
                         self.checkpoints_coalesced += 1
                         continue
                     run_id, t, step, encode = item
-                    self._queue.put(self._checkpoint_write(run_id, t, step, encode()))
+                    started = time.perf_counter()
+                    data = encode()
+                    self.last_encode_seconds = time.perf_counter() - started
+                    self._queue.put(self._checkpoint_write(run_id, t, step, data))
                 except Exception as error:      # a failing encoder: that checkpoint only
                     self._pending_error = StoreError(f"a checkpoint was dropped: {error!r}")
                 finally:

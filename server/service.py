@@ -69,6 +69,9 @@ logger = logging.getLogger("nfatc.service")
 COMMAND_PICKUP_TIMEOUT = 10.0   # s a caller waits for the runner to take its command
 COMMAND_RUN_TIMEOUT = 600.0     # s a caller waits for a taken command to finish (long manual steps)
 COMMAND_CHECKPOINT_INTERVAL = 1.0   # s of wall time between the checkpoints commands ask for, at most
+# ... and at least 1 / this x the last checkpoint's encoding time: at 100k aircraft an encode is ~0.5 s
+# (13 MB), and one a second kept the store's encoder busy half the time on the machine's two cores
+COMMAND_CHECKPOINT_DUTY = 0.1
 MAX_BATCH_WALL = 0.1            # s of stepping before the runner re-reads the clock
 REPLAYED_COMMANDS = frozenset({"patch_aircraft", "spawn", "remove", "configure"})   # change the world itself
 IDLE_WAIT = 0.25                # s the paused runner sleeps between looks at its queue
@@ -298,8 +301,9 @@ class SimulationService:
           each (at 10k aircraft a checkpoint is ~6 ms of copying under this lock and ~60 ms of the
           encoder; 50 class changes a second while paused queued up to a p50 of 457 ms each).
         - While the runner plays it is coalesced: written after the step in progress (which replays
-          the change), at most once every COMMAND_CHECKPOINT_INTERVAL s (at 10k aircraft a
-          checkpoint is ~100 ms of the store writer's time).
+          the change), at most once every COMMAND_CHECKPOINT_INTERVAL s, or ten times the last
+          checkpoint's encoding time if that is longer (at 10k aircraft an encode is ~50 ms, at 100k
+          ~0.5 s: one every ~5 s).
         A kill -9 before a coalesced checkpoint is written resumes from the checkpoint before the
         change (its audit row is kept)."""
         if stepping or (self._runner_alive and self._running):
@@ -311,13 +315,16 @@ class SimulationService:
 
     def _checkpoint_if_due(self, force: bool = False) -> None:
         """Write the coalesced checkpoint a command asked for: at most every COMMAND_CHECKPOINT_INTERVAL
-        wall seconds while playing, as soon as the store has encoded the one before it while paused
-        (``force``: now, e.g. as the runner stops)."""
+        wall seconds while playing (longer for a large world: the encoder spends at most
+        COMMAND_CHECKPOINT_DUTY of its time on them), as soon as the store has encoded the one before
+        it while paused (``force``: now, e.g. as the runner stops)."""
         if not self._checkpoint_due:
             return
         now = time.monotonic()
         idle = not self._running and not (self.store is not None and self.store.encoding)
-        if force or idle or now - self._checkpoint_wall >= COMMAND_CHECKPOINT_INTERVAL:
+        encode = self.store.last_encode_seconds if self.store is not None else 0.0
+        interval = max(COMMAND_CHECKPOINT_INTERVAL, encode / COMMAND_CHECKPOINT_DUTY)
+        if force or idle or now - self._checkpoint_wall >= interval:
             self._checkpoint_due = False
             self._checkpoint_now()
 

@@ -415,6 +415,33 @@ def test_a_burst_of_changes_while_paused_is_checkpointed_at_once_then_together(t
         service.close()
 
 
+def test_a_large_worlds_command_checkpoints_are_spaced_by_their_encoding_time(tmp_path: Path, monkeypatch) -> None:
+    """While playing, the checkpoint a command asks for waits COMMAND_CHECKPOINT_INTERVAL (1 s) after
+    the last one, or 1 / COMMAND_CHECKPOINT_DUTY x the last encode's time if that is longer (a 100k
+    world's 0.5-s encode: 5 s), so the encoder is not kept busy by a stream of class changes."""
+    from server.service import COMMAND_CHECKPOINT_DUTY, COMMAND_CHECKPOINT_INTERVAL
+    service = SimulationService(load_scenario("stream_crossing"), paused=True, store=RunStore(tmp_path / "runs.sqlite"))
+    written: list[float] = []
+    monkeypatch.setattr(service, "_write_checkpoint", lambda: written.append(time.monotonic()))
+    try:
+        def due_after(seconds_ago: float, encode_s: float) -> bool:
+            service.store.last_encode_seconds = encode_s
+            with service._lock:
+                service._running, service._checkpoint_due = True, True
+                service._checkpoint_wall = time.monotonic() - seconds_ago
+                before = len(written)
+                service._checkpoint_if_due()
+                service._running, service._checkpoint_due = False, False
+            return len(written) > before
+        small, large = 0.5 * COMMAND_CHECKPOINT_INTERVAL * COMMAND_CHECKPOINT_DUTY, 0.5
+        assert due_after(1.1 * COMMAND_CHECKPOINT_INTERVAL, small)           # a small world: every second
+        assert not due_after(0.9 * COMMAND_CHECKPOINT_INTERVAL, small)
+        assert not due_after(0.9 * large / COMMAND_CHECKPOINT_DUTY, large)   # a large one: 10 x its encode
+        assert due_after(1.1 * large / COMMAND_CHECKPOINT_DUTY, large)
+    finally:
+        service.close()
+
+
 def test_a_step_the_runner_does_not_take_in_time_is_dropped(running_service: SimulationService) -> None:
     service = running_service
     release = threading.Event()
