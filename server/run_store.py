@@ -36,9 +36,8 @@ included; ``flush(records_only=True)`` (an operator's command being acknowledged
 records, events and audit rows: the writer commits those of a batch first and releases such a flush
 before it prepares and commits the batch's samples and checkpoints (at 10k aircraft a sample's
 encoding and a checkpoint's commit held the acknowledgement up to ~50 ms), and a checkpoint still
-being encoded lands after it too.  Reads open their
-own read-only connections: WAL lets them run concurrently with the writer and see only committed
-transactions.
+being encoded lands after it too.  Reads open their own read-only connections: WAL lets them run
+concurrently with the writer and see only committed transactions.
 
 Samples are stored one row per sample time with each column (callsign, x, y, heading, speed,
 priority, mode, status) a zlib-compressed little-endian numpy buffer: one INSERT per sample, not
@@ -194,6 +193,9 @@ class ScenarioRecord:
     updated: float
 
 
+ORDERED, RECORD, BULK = "ordered", "record", "bulk"     # the kinds of write (see _Write)
+
+
 @dataclass
 class _Write:
     """One queued write: ``prepare`` (run on the writer thread, outside the transaction) returns the
@@ -203,10 +205,7 @@ class _Write:
 
     prepare: Callable[[], list[tuple[str, list[tuple[Any, ...]]]]]
     progress: tuple[int, float, int] | None = None
-    kind: str = "ordered"
-
-
-RECORD, BULK = "record", "bulk"
+    kind: str = ORDERED
 
 
 @dataclass
