@@ -9,6 +9,11 @@ Owns:
   * the field (the compiled side of ``nav_core.field``): :func:`field_forward` (Phi_i, grad_i, the
     per-pair weight of dPhi_i/dq_j and the per-row intermediates), :func:`field_rate` (the exact time
     derivative of grad_i, forward mode) and :func:`other_rate` (sum_j dPhi_i/dq_j . v_j);
+  * the envelope law's per-row and per-pair arithmetic around the filter (the compiled side of
+    ``nav_core.resolution``, each with the reference's signature and values): :func:`predicted_offsets`
+    (the field's predicted geometry), :func:`own_path` (``resolution._own_path``, the own motion under
+    each candidate) and :func:`command_cost` (``resolution._command_cost``, a candidate's cost before
+    its violations);
   * the filter geometry (the compiled side of ``nav_core.resolution``): :func:`nearest_approach`, the
     same signature and return value as ``resolution.nearest_approach`` (with ``breach_time`` and
     ``_threat_displacement`` fused in), and :func:`reduce_violations`, the same as
@@ -707,6 +712,161 @@ def _pair_path(r0x, r0y, n2, tm, te, TT, mx, my, ex, ey, v3x_own, v3y_own, recip
     return _np_min(b, d2), _np_min(e, te + e3), fx * fx + fy * fy
 
 
+def _predicted_offsets(dx, dy, rvx, rvy, horizon, bias, has_bias, edge2):
+    """resolution.predicted_offsets per pair: delta*_ij (the offset at the closest approach within the
+    look-ahead, shifted right by ``bias`` when has_bias, scaled onto the eventual miss vector when
+    that approach lies beyond the look-ahead, held inside the sensing edge) and |delta*|^2."""
+    P = dx.shape[0]
+    px_out = np.empty(P)
+    py_out = np.empty(P)
+    dist2_out = np.empty(P)
+    for p in range(P):
+        rx = rvx[p]
+        ry = rvy[p]
+        speed2 = rx * rx + ry * ry
+        closing = -(dx[p] * rx + dy[p] * ry)
+        t_cpa = _np_max(closing / speed2 if speed2 > 0.0 else 0.0, 0.0)
+        t_star = _np_min(t_cpa, horizon[p])
+        px = dx[p] + rx * t_star
+        py = dy[p] + ry * t_star
+        bx = 0.0
+        by = 0.0
+        if has_bias:
+            inv = 1.0 / math.sqrt(speed2) if speed2 > 0.0 else 0.0
+            bx = bias[p] * ry * inv
+            by = -bias[p] * rx * inv
+            px = px + bx
+            py = py + by
+        if t_cpa > horizon[p]:
+            mx = dx[p] + rx * t_cpa + bx
+            my = dy[p] + ry * t_cpa + by
+            miss = math.hypot(mx, my)
+            scale = math.hypot(px, py) / miss if miss > 0.0 else 1.0
+            px = mx * scale
+            py = my * scale
+        dist2 = px * px + py * py
+        if dist2 > edge2:
+            shrink = math.sqrt(edge2 / dist2)
+            px = px * shrink
+            py = py * shrink
+            dist2 = edge2
+        px_out[p] = px
+        py_out[p] = py
+        dist2_out[p] = dist2
+    return px_out, py_out, dist2_out
+
+
+def _wrap_angle(angle):
+    """control.wrap_angle per element: (angle + pi) % 2 pi - pi (Python's float modulo, numpy's too)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _own_path_rows(rows, K, heading, speed, horizon, accel_now, decel_now, turn_rate, turn_rate_now, cand_heading,
+                   cand_speed, delay, keep_angle, t_mid, t_end, T_out, mid_x, mid_y, end_x, end_y, mean_out,
+                   psi_end_out):
+    """resolution._own_path per row and candidate (into the (R, K) outputs): the speed ramp and its
+    mean over the look-ahead, the turn (resolution.turn_to), its phase end times and headings, and
+    the displacements along the arc at t_mid and t_end, in the reference's order of operations."""
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        psi = heading[r]
+        V = abs(speed[r])
+        T = horizon[r]
+        now = turn_rate_now[r]
+        w_max = _np_max(turn_rate[r], 1e-9)
+        cos_psi = math.cos(psi)
+        sin_psi = math.sin(psi)
+        for k in range(K):
+            cs = cand_speed[i, k]
+            accel = accel_now[r] if cs >= V else decel_now[r]
+            change = cs - V
+            ramp = _np_min(abs(change) / accel, T)
+            ramp = ramp if math.isfinite(ramp) else 0.0
+            sign = 1.0 if change > 0.0 else (-1.0 if change < 0.0 else (0.0 if change == 0.0 else change))
+            signed_accel = sign * (accel if math.isfinite(accel) else 0.0)
+            distance = V * ramp + 0.5 * signed_accel * ramp * ramp + cs * (T - ramp)
+            mean = distance / _np_max(T, 1e-300) if T > 0 else cs
+            mean = _np_max(mean, 0.0)
+            turn = _turn_to(cand_heading[i, k], psi, now, keep_angle)
+            te = _np_min(delay + abs(turn) / w_max, T)
+            tm = _np_min(delay + 0.5 * abs(turn) / w_max, T)
+            signed_rate = -w_max if turn < 0 else w_max
+            psi_mid = psi + signed_rate * _np_max(tm - delay, 0.0)
+            psi_end = psi + signed_rate * _np_max(te - delay, 0.0)
+            radius = mean / w_max
+            signed_radius = -radius if turn < 0 else radius
+            lead = mean * _np_min(delay, te)
+            ax = signed_radius * (math.sin(psi_mid) - sin_psi) if abs(psi_mid - psi) > 1e-12 else 0.0
+            ay = signed_radius * (cos_psi - math.cos(psi_mid)) if abs(psi_mid - psi) > 1e-12 else 0.0
+            mid_x[i, k] = lead * cos_psi + ax
+            mid_y[i, k] = lead * sin_psi + ay
+            ax = signed_radius * (math.sin(psi_end) - sin_psi) if abs(psi_end - psi) > 1e-12 else 0.0
+            ay = signed_radius * (cos_psi - math.cos(psi_end)) if abs(psi_end - psi) > 1e-12 else 0.0
+            end_x[i, k] = lead * cos_psi + ax
+            end_y[i, k] = lead * sin_psi + ay
+            t_mid[i, k] = tm
+            t_end[i, k] = te
+            T_out[i, k] = T
+            mean_out[i, k] = mean
+            psi_end_out[i, k] = psi_end
+
+
+def _turn_to(candidate, heading, turn_rate_now, keep_angle):
+    """resolution.turn_to per element: the shorter way round, unless a turn beyond keep_angle would
+    reverse the present turn (then the long way, in the present direction)."""
+    turn = _wrap_angle(candidate - heading)
+    if abs(turn) > keep_angle and turn * turn_rate_now < 0.0:
+        turn_sign = 1.0 if turn > 0.0 else (-1.0 if turn < 0.0 else turn)     # np.sign
+        turn = turn - turn_sign * 2.0 * math.pi
+    return turn
+
+
+def _command_cost(rows, K, cand_heading, cand_speed, T, t_end, end_x, end_y, mean_speed, psi_end, heading,
+                  previous_heading, nominal_heading, bearing, has_bearing, nominal_speed, speed, turn_rate_now, qx,
+                  qy, own_radius, workspace_radius, keep_angle, nominal_weight, previous_weight, speed_weight,
+                  speed_change_weight, right_preference, boundary_cost):
+    """resolution._command_cost per row and candidate, in the reference's order of operations."""
+    R = rows.shape[0]
+    cost = np.empty((R, K))
+    for i in range(R):
+        r = rows[i]
+        current = heading[r]
+        previous = previous_heading[r]
+        nominal = nominal_heading[r]
+        speed_nom = nominal_speed[r]
+        floor = _np_max(speed_nom, 1e-12)
+        speed_now = abs(speed[r])
+        now = turn_rate_now[r]
+        for k in range(K):
+            ch = cand_heading[i, k]
+            cs = cand_speed[i, k]
+            deviation = abs(_wrap_angle(ch - nominal))
+            if has_bearing:
+                deviation = nominal_weight * deviation + abs(_wrap_angle(ch - bearing[r]))
+            turn = _turn_to(ch, current, now, keep_angle)
+            c = deviation + previous_weight * abs(_wrap_angle(ch - previous)) \
+                + speed_weight * abs(cs - speed_nom) / floor \
+                + speed_change_weight * abs(cs - speed_now) / floor \
+                - (right_preference if turn < -1e-9 else 0.0)
+            straight = mean_speed[i, k] * (T[i, k] - t_end[i, k])
+            fx = qx[r] + end_x[i, k] + straight * math.cos(psi_end[i, k])
+            fy = qy[r] + end_y[i, k] + straight * math.sin(psi_end[i, k])
+            outside = math.hypot(fx, fy) + own_radius[r] > workspace_radius
+            cost[i, k] = c + (boundary_cost if outside else 0.0)
+    return cost
+
+
+def _own_path(rows, K, heading, speed, horizon, accel_now, decel_now, turn_rate, turn_rate_now, cand_heading,
+              cand_speed, delay, keep_angle):
+    """The nine (R, K) own-path columns of resolution._own_path (_own_path_rows)."""
+    R = rows.shape[0]
+    out = [np.empty((R, K)) for _ in range(9)]
+    _own_path_rows(rows, K, heading, speed, horizon, accel_now, decel_now, turn_rate, turn_rate_now, cand_heading,
+                   cand_speed, delay, keep_angle, out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7],
+                   out[8])
+    return out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8]
+
+
 def _own_velocity_block(lo, hi, K, mean_speed, psi_end, v3x_row, v3y_row):
     """Own velocity on the new heading, rows lo..hi-1 and every candidate: V cos(psi_end), V sin(psi_end)."""
     for o in range(lo, hi):
@@ -1112,7 +1272,8 @@ def _reduce_violations_par(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_spe
 # not by the parallel flag, so one function compiled both ways would load the other's machine code.
 _KERNELS = ("_np_min", "_np_max", "_runs_block", "_row_runs", "_pair_terms", "_forward_block", "_finish_block",
             "_field_forward", "_field_finish", "_rate_block", "_field_rate", "_other_block", "_other_rate", "_breach",
-            "_threat_at", "_threat_setup", "_pair_path", "_own_velocity_block", "_own_velocity", "_nearest_block",
+            "_threat_at", "_threat_setup", "_pair_path", "_predicted_offsets", "_wrap_angle", "_turn_to",
+            "_command_cost", "_own_path_rows", "_own_path", "_own_velocity_block", "_own_velocity", "_nearest_block",
             "_nearest_approach", "_pairwise_sum", "_reduceat_sum", "_first_equal", "_turning_at", "_threat_pair",
             "_candidates_of_pair",
             "_violations_block", "_reduce_violations")
@@ -1121,6 +1282,9 @@ _PARALLEL_KERNELS = ("_row_runs_par", "_field_forward_par", "_field_finish_par",
 # per-kernel njit options beyond the common ones: the fused reduction divides as numpy does (by a
 # horizon or separation of 0: inf / NaN, as in the reference, not ZeroDivisionError)
 _NJIT_OPTIONS = {"_violations_block": {"error_model": "numpy"}, "_breach": {"error_model": "numpy"},
+                 "_predicted_offsets": {"error_model": "numpy"}, "_wrap_angle": {"error_model": "numpy"},
+                 "_turn_to": {"error_model": "numpy"},
+                 "_command_cost": {"error_model": "numpy"}, "_own_path_rows": {"error_model": "numpy"},
                  "_candidates_of_pair": {"error_model": "numpy"}, "_reduce_violations": {"error_model": "numpy"},
                  "_reduce_violations_par": {"error_model": "numpy"}}
 _compiled = {"done": False, "parallel": False}
@@ -1311,6 +1475,56 @@ def _turn_columns(threat_turn: tuple | None) -> tuple[np.ndarray, np.ndarray, np
     psi_j, speed_j, w_j = (_f64(a) for a in threat_turn)
     return psi_j, speed_j, w_j, True
 
+def predicted_offsets(dx: np.ndarray, dy: np.ndarray, rvx: np.ndarray, rvy: np.ndarray, horizon: np.ndarray,
+                      sensing_radius: float, right_bias: np.ndarray | float = 0.0
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """resolution.predicted_offsets, compiled: the same arguments, the same values."""
+    ensure_compiled()
+    dx_ = _f64(dx)
+    P = dx_.shape[0]
+    full = lambda a: np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (P,)))   # noqa: E731
+    return _predicted_offsets(dx_, full(dy), full(rvx), full(rvy), full(horizon), full(right_bias),
+                              bool(np.any(right_bias)), (sensing_radius * (1.0 - 1e-9)) ** 2)
+
+
+def own_path(heading: np.ndarray, speed: np.ndarray, turn_rate: np.ndarray, candidate_heading: np.ndarray,
+             candidate_speed: np.ndarray, envelope: Any, horizon: np.ndarray, rows: np.ndarray,
+             turn_rate_now: np.ndarray) -> tuple:
+    """resolution._own_path, compiled: the same arguments, the same values, every array (rows, K)."""
+    from . import resolution as res      # resolution imports this module: not at module level
+    ensure_compiled()
+    rows_ = _i64(rows)
+    shape = np.broadcast_shapes(np.shape(candidate_heading), np.shape(candidate_speed))
+    if len(shape) != 2 or shape[0] != rows_.shape[0]:
+        raise ValueError(f"candidates must broadcast to (len(rows), K), not {shape}")
+    t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end = _own_path(
+        rows_, int(shape[1]), _f64(heading), _f64(speed), _f64(horizon), _f64(envelope.accel), _f64(envelope.decel),
+        _f64(turn_rate), _f64(turn_rate_now), _own_2d(candidate_heading, shape), _own_2d(candidate_speed, shape),
+        0.5 * float(envelope.roll_time), float(res.TURN_KEEP_ANGLE))
+    return t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end
+
+
+def command_cost(rows: np.ndarray, cand_heading: np.ndarray, cand_speed: np.ndarray, own: tuple,
+                 heading: np.ndarray, previous_heading: np.ndarray, nominal_heading: np.ndarray,
+                 bearing: np.ndarray | None, nominal_speed: np.ndarray, speed: np.ndarray, turn_rate_now: np.ndarray,
+                 position: np.ndarray, own_radius: np.ndarray, workspace_radius: float) -> np.ndarray:
+    """resolution._command_cost, compiled: the same arguments, the same values.  The weights are read
+    from nav_core.resolution at every call."""
+    from . import resolution as res      # resolution imports this module: not at module level
+    ensure_compiled()
+    (t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end), shape = _own_columns(own)
+    shape = np.broadcast_shapes(shape, np.shape(cand_heading), np.shape(cand_speed))
+    own2 = [_own_2d(a, shape) for a in (T, t_end, end_x, end_y, mean_speed, psi_end)]
+    q = np.asarray(position, dtype=np.float64)
+    return _command_cost(_i64(rows), int(shape[1]), _own_2d(cand_heading, shape), _own_2d(cand_speed, shape), *own2,
+                         _f64(heading), _f64(previous_heading), _f64(nominal_heading),
+                         _EMPTY if bearing is None else _f64(bearing), bearing is not None, _f64(nominal_speed),
+                         _f64(speed), _f64(turn_rate_now), _f64(q[:, 0]), _f64(q[:, 1]), _f64(own_radius),
+                         float(workspace_radius), float(res.TURN_KEEP_ANGLE), float(res.NOMINAL_WEIGHT),
+                         float(res.PREVIOUS_COMMAND_WEIGHT), float(res.SPEED_WEIGHT), float(res.SPEED_CHANGE_WEIGHT),
+                         float(res.RIGHT_TURN_PREFERENCE), float(res.BOUNDARY_COST))
+
+
 def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray, vjx: np.ndarray,
                      vjy: np.ndarray, need2: np.ndarray, reciprocal: np.ndarray | None = None,
                      velocity: tuple[np.ndarray, np.ndarray] | None = None,
@@ -1402,6 +1616,12 @@ def warm_up() -> float:
     owner = np.array([0, 1])
     ones = np.ones((2, 1))
     own = (ones, ones, ones, (ones, ones), (ones, ones), ones, ones)
+    from types import SimpleNamespace
+    envelope = SimpleNamespace(accel=x + 1.0, decel=x + 1.0, roll_time=1.0)
+    path = own_path(x, x, x, ones, ones, envelope, x, owner, x)
+    for bearing in (x, None):
+        command_cost(owner, ones, ones, path, x, x, x, bearing, x, x, x, np.zeros((2, 2)), x, 10.0)
+    predicted_offsets(x, x, x, x, x, 3.0, x)
     for parallel in ((False, True) if thread_count() > 1 else (False,)):
         forward = field_forward(x, x, x, x, np.full(2, 0.3), owner, np.zeros(2, dtype=np.int64), x - 0.5, x + 0.5,
                                 np.full(2, 0.6), params, parallel=parallel)

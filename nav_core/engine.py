@@ -28,7 +28,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from . import control
+from . import compiled, control
 from .encounters import EncounterTable, encounter_kind
 from .field import field_kernel_xy, field_rate
 from .neighbours import DirectedCandidates, NeighbourCache, PairList, directed_candidates, rows_and_slots
@@ -318,7 +318,8 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
     vix, viy = speed * J[:, 0], speed * J[:, 1]
     rvx, rvy = vix.take(owner_row) - vjx, viy.take(owner_row) - vjy        # v_i - v_j
     guidance = guidance_params(params, guard, radius_sum)
-    pdx, pdy, pdist2 = predicted_offsets(dx, dy, rvx, rvy, horizon.take(owner_row), guidance.sensing_radius,
+    offsets = compiled.predicted_offsets if compiled.use_compiled() else predicted_offsets   # NFATC_KERNEL
+    pdx, pdy, pdist2 = offsets(dx, dy, rvx, rvy, horizon.take(owner_row), guidance.sensing_radius,
                                          RIGHT_PASS_BIAS * radius_sum)
     field = field_kernel_xy(qx, qy, np.ascontiguousarray(target[:, 0]), np.ascontiguousarray(target[:, 1]),
                             world.radius[rows], owner_row, pairs.slot, pairs.width, pdx, pdy, radius_sum, guidance,

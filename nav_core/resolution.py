@@ -328,6 +328,46 @@ def _threat_displacement(heading: np.ndarray, speed: np.ndarray, turn_rate: np.n
     return x, y
 
 
+def _command_cost(rows: np.ndarray, cand_heading: np.ndarray, cand_speed: np.ndarray, own: tuple,
+                  heading: np.ndarray, previous_heading: np.ndarray, nominal_heading: np.ndarray,
+                  bearing: np.ndarray | None, nominal_speed: np.ndarray, speed: np.ndarray, turn_rate_now: np.ndarray,
+                  position: np.ndarray, own_radius: np.ndarray, workspace_radius: float) -> np.ndarray:
+    """The (rows, K) cost of the candidate commands of ``rows`` before their predicted violations
+    (the numpy reference): distance from the field's nominal heading (and the bearing to the fix),
+    from the previous command, speed away from the nominal and from the present speed, the
+    preference for turning right, and leaving the sector by the end of the look-ahead (``own``: the
+    candidates' own paths, _own_path)."""
+    current = heading[rows][:, None]
+    previous = previous_heading[rows][:, None]
+    speed_nom = nominal_speed[rows][:, None]
+    deviation = np.abs(wrap_angle(cand_heading - nominal_heading[rows][:, None]))
+    if bearing is not None:   # anchored on the fix too: the field's nominal can swing from step to step
+        deviation = NOMINAL_WEIGHT * deviation + np.abs(wrap_angle(cand_heading - bearing[rows][:, None]))
+    right = turn_to(cand_heading, current, turn_rate_now[rows][:, None]) < -1e-9   # clockwise (to the right)
+    cost = deviation + PREVIOUS_COMMAND_WEIGHT * np.abs(wrap_angle(cand_heading - previous)) \
+        + SPEED_WEIGHT * np.abs(cand_speed - speed_nom) / np.maximum(speed_nom, 1e-12) \
+        + SPEED_CHANGE_WEIGHT * np.abs(cand_speed - np.abs(speed[rows])[:, None]) / np.maximum(speed_nom, 1e-12) \
+        - RIGHT_TURN_PREFERENCE * right
+    # keep inside the sector: the predicted position at the end of the look-ahead
+    t_mid, t_end, T, _, (end_x, end_y), mean_speed, psi_end = own
+    fx = position[rows, 0][:, None] + end_x + mean_speed * (T - t_end) * np.cos(psi_end)
+    fy = position[rows, 1][:, None] + end_y + mean_speed * (T - t_end) * np.sin(psi_end)
+    outside = np.hypot(fx, fy) + own_radius[rows][:, None] > workspace_radius
+    return cost + BOUNDARY_COST * outside
+
+
+def _pairs_of(sel: np.ndarray, pair_row: np.ndarray, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pairs of the rows ``sel`` (sorted indices into ``rows`` rows; pairs sorted by pair_row): their
+    indices, their row as an index into sel, and the first pair of each of sel's rows."""
+    wanted = np.zeros(rows, dtype=bool)
+    wanted[sel] = True
+    keep = np.flatnonzero(wanted[pair_row])
+    remap = np.full(rows, -1, dtype=np.int64)
+    remap[sel] = np.arange(sel.size)
+    local = remap[pair_row[keep]]
+    return keep, local, np.searchsorted(local, np.arange(sel.size))
+
+
 def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, position: np.ndarray,
             nominal_heading: np.ndarray, nominal_speed: np.ndarray, previous_heading: np.ndarray,
             envelope: RowEnvelope, horizon: np.ndarray, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray,
@@ -360,26 +400,46 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     back2 = (separation * (1.0 + margin + RETURN_MARGIN)) ** 2
 
     # --- first pass: is the nominal command conflict-free?  Is the previous one still? ----------------
-    first_heading = np.column_stack([nominal_heading[rows], previous_heading[rows]])
-    first_speed = np.column_stack([nominal_speed[rows], np.abs(speed[rows])])
-    own = _own_path(heading, speed, turn_rate_max, first_heading, first_speed, envelope, horizon, rows, turn_rate_now)
     velocity = (np.abs(speed) * np.cos(heading), np.abs(speed) * np.sin(heading))
     approach = compiled.nearest_approach if compiled.use_compiled() else nearest_approach   # NFATC_KERNEL
-    d2, _, _ = approach(own, pair_local, dx, dy, vjx, vjy, back2, reciprocal,
-                                (velocity[0][rows], velocity[1][rows]), threat_turn)
+    own_path = compiled.own_path if compiled.use_compiled() else _own_path                  # NFATC_KERNEL
+    command_cost = compiled.command_cost if compiled.use_compiled() else _command_cost      # NFATC_KERNEL
+
+    def nearest(sel: np.ndarray, pairs_sel: np.ndarray | slice, local_sel: np.ndarray, cand_heading: np.ndarray,
+                cand_speed: np.ndarray) -> np.ndarray:
+        """(pairs, K) squared nearest predicted distance of the candidates of rows[sel] (own path and
+        nearest approach per element: a row's values do not depend on which other rows are asked)."""
+        rows_sel = rows[sel]
+        own = own_path(heading, speed, turn_rate_max, cand_heading, cand_speed, envelope, horizon, rows_sel,
+                        turn_rate_now)
+        d2, _, _ = approach(own, local_sel, dx[pairs_sel], dy[pairs_sel], vjx[pairs_sel], vjy[pairs_sel],
+                            back2[pairs_sel], None if reciprocal is None else reciprocal[pairs_sel],
+                            (velocity[0][rows_sel], velocity[1][rows_sel]),
+                            None if threat_turn is None else tuple(a[pairs_sel] for a in threat_turn))
+        return d2
+
+    d2 = nearest(np.arange(rows.size), slice(None), pair_local, nominal_heading[rows][:, None], nominal_speed[rows][:, None])
     nominal_ok = np.minimum.reduceat(d2[:, 0] - back2, starts) >= 0.0
-    previous_ok = np.minimum.reduceat(d2[:, 1] - need2, starts) >= 0.0
-    clear = np.sqrt(d2) - separation[:, None]
-    out.predicted_clearance[rows] = np.minimum.reduceat(clear[:, 0], starts)
+    out.predicted_clearance[rows] = np.minimum.reduceat(np.sqrt(d2[:, 0]) - separation, starts)
     out.conflict[rows[~nominal_ok]] = True
     # a resolution in progress that still keeps separation is held (commitment; no re-plan needed)
-    # (every replan_due row re-plans anyway, so a held command is improved now and then)
+    # (every replan_due row re-plans anyway, so a held command is improved now and then); the previous
+    # command is predicted only for the rows it could be held on (at 100k aircraft 9 in 10 fly the nominal)
     due = replan_due[rows] if replan_due is not None else np.zeros(rows.size, dtype=bool)
-    hold = ~nominal_ok & previous_ok & ~due
-    held = rows[hold]
-    out.heading[held] = previous_heading[held]
-    out.speed[held] = np.abs(speed[held])
-    out.predicted_clearance[held] = np.minimum.reduceat(clear[:, 1], starts)[hold]
+    hold = np.zeros(rows.size, dtype=bool)
+    check = np.flatnonzero(~nominal_ok & ~due)
+    if check.size:
+        pairs_check, local_check, starts_check = _pairs_of(check, pair_local, rows.size)
+        rows_check = rows[check]
+        d2 = nearest(check, pairs_check, local_check, previous_heading[rows_check][:, None],
+                     np.abs(speed[rows_check])[:, None])
+        previous_ok = np.minimum.reduceat(d2[:, 0] - need2[pairs_check], starts_check) >= 0.0
+        hold[check[previous_ok]] = True
+        held = rows_check[previous_ok]
+        out.heading[held] = previous_heading[held]
+        out.speed[held] = np.abs(speed[held])
+        clear = np.sqrt(d2[:, 0]) - separation[pairs_check]
+        out.predicted_clearance[held] = np.minimum.reduceat(clear, starts_check)[previous_ok]
     replan = ~nominal_ok & ~hold
     conflicted = rows[replan]
     if conflicted.size == 0:
@@ -387,8 +447,7 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
     nominal_ok = ~replan                     # below: the rows that need a full search are ~nominal_ok
 
     # --- full search over candidates for the conflicted rows ------------------------------------------
-    sub = np.isin(pair_local, np.flatnonzero(~nominal_ok))
-    sub_pairs = np.flatnonzero(sub)
+    sub_pairs = np.flatnonzero(~nominal_ok[pair_local])
     sub_local = np.full(rows.size, -1, dtype=np.int64)
     sub_local[~nominal_ok] = np.arange(conflicted.size)
     pair_sub = sub_local[pair_local[sub_pairs]]
@@ -396,7 +455,6 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
 
     offsets = np.concatenate([np.linspace(-np.pi, np.pi, headings, endpoint=False), FINE_OFFSETS])
     nom_all = nominal_heading[:, None]
-    bearing_all = None if bearing is None else bearing[:, None]
 
     def score(sel: np.ndarray, cand_heading: np.ndarray, cand_speed: np.ndarray):
         """Score the candidates (len(sel) x K) of the search rows ``sel`` (indices into conflicted):
@@ -405,16 +463,9 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
         if sel.size == conflicted.size:
             pairs_sel, local_sel, starts_sel = sub_pairs, pair_sub, sub_starts
         else:
-            keep = np.flatnonzero(np.isin(pair_sub, sel))
-            remap = np.full(conflicted.size, -1, dtype=np.int64)
-            remap[sel] = np.arange(sel.size)
-            pairs_sel, local_sel = sub_pairs[keep], remap[pair_sub[keep]]
-            starts_sel = np.searchsorted(local_sel, np.arange(sel.size))
-        current = heading[rows_sel][:, None]
-        previous = previous_heading[rows_sel][:, None]
-        speed_nom = nominal_speed[rows_sel][:, None]
-        nom = nom_all[rows_sel]
-        own = _own_path(heading, speed, turn_rate_max, cand_heading, cand_speed, envelope, horizon, rows_sel,
+            keep, local_sel, starts_sel = _pairs_of(sel, pair_sub, conflicted.size)
+            pairs_sel = sub_pairs[keep]
+        own = own_path(heading, speed, turn_rate_max, cand_heading, cand_speed, envelope, horizon, rows_sel,
                         turn_rate_now)
         pair_inputs = (dx[pairs_sel], dy[pairs_sel], vjx[pairs_sel], vjy[pairs_sel], need[pairs_sel],
                        separation[pairs_sel], horizon[rows_sel][local_sel],
@@ -425,21 +476,8 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
         reduce = compiled.reduce_violations if compiled.use_compiled() else reduce_violations   # NFATC_KERNEL
         found = reduce(own, local_sel, starts_sel, *pair_inputs)
         feasible = found.feasible
-
-        deviation = np.abs(wrap_angle(cand_heading - nom))
-        if bearing_all is not None:   # anchored on the fix too: the field's nominal can swing from step to step
-            deviation = NOMINAL_WEIGHT * deviation + np.abs(wrap_angle(cand_heading - bearing_all[rows_sel]))
-        right = turn_to(cand_heading, current, turn_rate_now[rows_sel][:, None]) < -1e-9   # clockwise (to the right)
-        cost = deviation + PREVIOUS_COMMAND_WEIGHT * np.abs(wrap_angle(cand_heading - previous)) \
-            + SPEED_WEIGHT * np.abs(cand_speed - speed_nom) / np.maximum(speed_nom, 1e-12) \
-            + SPEED_CHANGE_WEIGHT * np.abs(cand_speed - np.abs(speed[rows_sel])[:, None]) / np.maximum(speed_nom, 1e-12) \
-            - RIGHT_TURN_PREFERENCE * right
-        # keep inside the sector: the predicted position at the end of the look-ahead
-        t_mid, t_end, T, _, (end_x, end_y), mean_speed, psi_end = own
-        fx = position[rows_sel, 0][:, None] + end_x + mean_speed * (T - t_end) * np.cos(psi_end)
-        fy = position[rows_sel, 1][:, None] + end_y + mean_speed * (T - t_end) * np.sin(psi_end)
-        outside = np.hypot(fx, fy) + own_radius[rows_sel][:, None] > workspace_radius
-        cost = cost + BOUNDARY_COST * outside
+        cost = command_cost(rows_sel, cand_heading, cand_speed, own, heading, previous_heading, nominal_heading,
+                            bearing, nominal_speed, speed, turn_rate_now, position, own_radius, workspace_radius)
         # every predicted violation costs, the more the sooner and the deeper it is (a conflict far in
         # the look-ahead may still be resolved later, or by the other aircraft); a conflict-free
         # candidate always beats one with a violation

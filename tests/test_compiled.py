@@ -365,6 +365,89 @@ def encounters(draw):
     return (own, owner, dx, dy, vjx, vjy, need2, recip, vel if use_recip else None, threat_turn)
 
 
+@st.composite
+def own_path_cases(draw):
+    """Rows picked out of a larger set (in any order, some twice), candidates of any heading (beyond
+    the 150-deg turn-keeping angle both ways, exactly the present heading) and speed (the present
+    one, the band ends, an acceleration limit of 0 or inf), horizons of 0, turns at the cap."""
+    seed = draw(st.integers(0, 2**32 - 1))
+    M = draw(st.integers(1, 10))
+    R = draw(st.integers(1, 12))
+    K = draw(st.integers(1, 9))
+    rng = np.random.default_rng(seed)
+    heading = rng.uniform(-4.0, 4.0, M)
+    speed = rng.uniform(-50, 250, M)
+    limit = rng.choice([0.0, np.inf, 0.7, 1.5], (2, M), p=[0.1, 0.2, 0.35, 0.35])
+    env = RowEnvelope(speed_min=np.full(M, 80.0), speed_max=np.full(M, 300.0), accel=limit[0], decel=limit[1],
+                      bank=np.full(M, np.nan), turn_cap=rng.uniform(0.0, 0.06, M), forward_only=np.ones(M, bool),
+                      gravity=None, roll_time=float(rng.choice([0.0, 4.0, 7.5])))
+    horizon = np.where(rng.random(M) < 0.15, 0.0, rng.uniform(1, 300, M))
+    rows = rng.integers(0, M, R)
+    cand_heading = heading[rows][:, None] + rng.choice([0.0, np.pi, -np.pi, 2.7, -2.7, 1e-13], (R, K)) \
+        + np.where(rng.random((R, K)) < 0.5, rng.uniform(-7, 7, (R, K)), 0.0)
+    cand_speed = rng.choice([0, 1, 2], (R, K))
+    present, band_end = np.abs(speed[rows])[:, None], rng.choice([80.0, 300.0], (R, K))
+    cand_speed = np.select([cand_speed == 0, cand_speed == 1], [present, band_end], rng.uniform(0, 320, (R, K)))
+    turn_now = rng.normal(0, 0.01, M) * (rng.random(M) < 0.7)
+    if draw(st.booleans()):                                   # one candidate column for every row
+        cand_heading, cand_speed = cand_heading[:, :1], cand_speed[:, :1]
+    return heading, speed, env.turn_cap, cand_heading, cand_speed, env, horizon, rows, turn_now
+
+
+@SETTINGS
+@given(st.integers(0, 2**32 - 1), st.integers(0, 40), st.sampled_from(["array", "scalar", "none"]))
+def test_predicted_offsets_are_bit_identical_to_numpy(seed, P, bias):
+    """Pairs closing, opening, at rest (zero relative velocity), a closest approach beyond the
+    look-ahead, a direct hit, offsets beyond the sensing edge; the pass-right bias per pair, one for
+    all, or none."""
+    rng = np.random.default_rng(seed)
+    dx, dy = rng.normal(0, 30, (2, P))
+    rvx, rvy = rng.normal(0, 0.15, (2, P)) * (rng.random((2, P)) < 0.9)
+    hit = rng.random(P) < 0.15                                  # aimed straight at each other
+    rvx, rvy = np.where(hit, -dx / 100.0, rvx), np.where(hit, -dy / 100.0, rvy)
+    horizon = np.where(rng.random(P) < 0.1, 0.0, rng.uniform(10, 400, P))
+    right_bias = {"array": rng.uniform(0, 1, P), "scalar": 0.7, "none": 0.0}[bias]
+    case = (dx, dy, rvx, rvy, horizon, float(rng.uniform(5, 60)), right_bias)
+    for got, ref in zip(compiled.predicted_offsets(*case), resolution.predicted_offsets(*case)):
+        assert got.shape == (P,) and np.array_equal(got, ref)
+
+
+@SETTINGS
+@given(own_path_cases())
+def test_own_path_is_bit_identical_to_numpy(case):
+    with np.errstate(invalid="ignore", divide="ignore"):         # an acceleration limit of 0: the reference's 0/0
+        ref = resolution._own_path(*case)
+    got = compiled.own_path(*case)
+    flat = lambda path: [path[0], path[1], path[2], *path[3], *path[4], path[5], path[6]]   # noqa: E731
+    R, K = case[3].shape
+    for name, g, r in zip(("t_mid", "t_end", "T", "mid_x", "mid_y", "end_x", "end_y", "mean_speed", "psi_end"),
+                          flat(got), flat(ref)):
+        assert g.shape == (R, K) and g.dtype == np.float64, name
+        assert np.array_equal(g, np.broadcast_to(r, (R, K)), equal_nan=True), name
+
+
+@SETTINGS
+@given(own_path_cases(), st.integers(0, 2**32 - 1), st.booleans())
+def test_command_cost_is_bit_identical_to_numpy(case, seed, with_bearing):
+    """The filter's cost of each candidate before its violations (the nominal and the bearing, the
+    previous command, the speed terms, turning right, leaving the sector), on the own paths above."""
+    heading, speed, turn_cap, cand_heading, cand_speed, env, horizon, rows, turn_now = case
+    rng = np.random.default_rng(seed)
+    M = heading.shape[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        own = resolution._own_path(*case)
+    position = rng.normal(0, 20000, (M, 2))
+    inputs = (rows, cand_heading, cand_speed, own, heading, rng.uniform(-7, 7, M), rng.uniform(-4, 4, M),
+              rng.uniform(-4, 4, M) if with_bearing else None,
+              np.where(rng.random(M) < 0.2, 0.0, rng.uniform(80, 300, M)),
+              speed, turn_now, position, np.full(M, 2500.0), float(rng.uniform(10000, 40000)))
+    with np.errstate(invalid="ignore"):
+        ref = resolution._command_cost(*inputs)
+        got = compiled.command_cost(*inputs)
+    assert got.shape == np.broadcast_shapes(ref.shape, cand_heading.shape)
+    assert np.array_equal(got, np.broadcast_to(ref, got.shape), equal_nan=True)
+
+
 @SETTINGS
 @given(encounters())
 def test_nearest_approach_matches_numpy(case):
@@ -857,7 +940,7 @@ def test_engine_runs_alike_on_parallel_kernels(monkeypatch, law):
         # compile the drivers before they are wrapped below (run alone, this test would otherwise
         # hand numba the counting wrappers to compile)
         compiled.ensure_compiled(parallel=threads > 1)
-        for name, value in (("BLOCK_ROWS", 8), ("BLOCK_PAIRS", 16), ("BLOCK_WORK", 128), ("PARALLEL_MIN_ROWS", 0)):
+        for name, value in (("BLOCK_ROWS", 8), ("BLOCK_PAIRS", 16), ("BLOCK_WORK", 32), ("PARALLEL_MIN_ROWS", 0)):
             monkeypatch.setattr(compiled, name, value)
         calls = dict.fromkeys(drivers, 0)
 
