@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 
@@ -105,26 +106,55 @@ class World:
 
     def index_of(self, callsign: str) -> int:
         """Row of a callsign still in the world (not exited/removed); KeyError if none.  O(1) per
-        lookup: the rows of every callsign are indexed once per World (rows are only ever appended,
-        by concat, which makes a new World; a callsign array replaced in place re-indexes)."""
-        index = self.__dict__.get("_rows_by_callsign")
+        lookup, by :meth:`rows_by_callsign`."""
+        for row in self.rows_by_callsign().get(callsign, ()):
+            if self.status[row] <= Status.HOLDING:          # in_world
+                return row
+        raise KeyError(callsign)
+
+    def rows_by_callsign(self) -> dict[str, list[int]]:
+        """Every row of each callsign (a callsign may come back after its aircraft left), indexed on
+        first use.  Read-only: worlds share it.  ``copy`` hands it on and ``concat`` extends a copy,
+        so a world stepped from a copy, or with aircraft spawned, does not index its 100k callsigns
+        again (44 ms); a callsign array replaced in place re-indexes."""
+        index = self.__dict__.get(_CALLSIGN_INDEX)
         if index is None or index[0] is not self.callsign or index[1] != self.callsign.shape[0]:
             rows: dict[str, list[int]] = {}
             for row, name in enumerate(self.callsign.tolist()):
                 rows.setdefault(name, []).append(row)
             index = (self.callsign, self.callsign.shape[0], rows)
-            self.__dict__["_rows_by_callsign"] = index
-        for row in index[2].get(callsign, ()):
-            if self.status[row] <= Status.HOLDING:          # in_world
-                return row
-        raise KeyError(callsign)
+            self.__dict__[_CALLSIGN_INDEX] = index
+        return index[2]
+
+    def _indexed(self) -> dict[str, list[int]] | None:
+        """The callsign index if it is built and still this world's (without building it)."""
+        index = self.__dict__.get(_CALLSIGN_INDEX)
+        if index is not None and index[0] is self.callsign and index[1] == self.callsign.shape[0]:
+            return index[2]
+        return None
+
+    def _adopt_index(self, rows: dict[str, list[int]]) -> None:
+        self.__dict__[_CALLSIGN_INDEX] = (self.callsign, self.callsign.shape[0], rows)
 
     def copy(self) -> "World":
         values = {}
         for f in fields(self):
             value = getattr(self, f.name)
             values[f.name] = value.copy() if isinstance(value, np.ndarray) else value
-        return World(**values)
+        twin = World(**values)
+        index = self._indexed()
+        if index is not None:            # the same callsigns in the same rows: shared (read-only)
+            twin._adopt_index(index)
+        return twin
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled (checkpoints, the step process) without the callsign index: rebuilt on first use."""
+        state = self.__dict__.copy()
+        state.pop(_CALLSIGN_INDEX, None)
+        return state
+
+
+_CALLSIGN_INDEX = "_rows_by_callsign"     # World.__dict__ key of index_of's (callsign array, size, rows)
 
 
 ARRAY_FIELDS = tuple(f.name for f in fields(World) if f.name not in ("time", "step_index"))
@@ -220,7 +250,14 @@ def make_rows(n: int, *, callsign, position, heading, radius, priority, mode, ta
 def concat(world: World, rows: World) -> World:
     """The world with rows appended (a new World; the clock is the first one's)."""
     values = {name: np.concatenate([getattr(world, name), getattr(rows, name)]) for name in ARRAY_FIELDS}
-    return World(**values, time=world.time, step_index=world.step_index)
+    joined = World(**values, time=world.time, step_index=world.step_index)
+    index = world._indexed()
+    if index is not None:                # extend a copy (the old world's index stays as it was)
+        extended = dict(index)
+        for row, name in enumerate(rows.callsign.tolist(), start=world.size):
+            extended[name] = [*extended.get(name, ()), row]
+        joined._adopt_index(extended)
+    return joined
 
 
 def in_world(world: World) -> np.ndarray:

@@ -1018,8 +1018,10 @@ class SimulationService:
         rows = matched[offset:None if limit is None else offset + limit]
         if rows.size == 0:
             return [], int(matched.size)
-        threats, yielding = snapshot.threat_lists
-        return [aircraft_dict(snapshot, int(row), threats[row], yielding[row]) for row in rows], int(matched.size)
+        threats, yielding = snapshot.threat_lists(rows)
+        page = [aircraft_dict(snapshot, row, mine, theirs)
+                for row, mine, theirs in zip(rows.tolist(), threats, yielding)]
+        return page, int(matched.size)
 
     def field(self, callsign: str, size: int = 64) -> dict[str, Any]:
         """Phi of one aircraft over a size x size grid covering the sector (everyone else fixed)."""
@@ -1131,12 +1133,11 @@ class SimulationService:
             time.monotonic() - stats.last_clamp < 2.0
             or (achieved is not None and stats.window >= 1.5 and achieved < 0.8 * speed)))
         params = snapshot.params
-        flying = (snapshot.status == "active") & np.isin(snapshot.mode, ("normal", "emergency"))
         return {
             **self._summary(snapshot),
             # the run is complete when no aircraft is flying to a fix any more (all arrived, exited,
             # left or removed); the clock goes on until paused
-            "complete": not bool(flying.any()),
+            "complete": snapshot.flying == 0,
             "version": snapshot.version, "dt": snapshot.dt, "units": snapshot.units,
             "duration": float(self._scenario.duration),
             "sector_radius": snapshot.sector_radius, "sensing_range": snapshot.sensing_radius,

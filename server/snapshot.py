@@ -31,15 +31,26 @@ STATUS_NAME_TABLE = np.array([STATUS_NAMES[s] for s in sorted(STATUS_NAMES)], dt
 
 
 class RowIndex:
-    """callsign -> row for one set of world rows; built on first use, shared by every snapshot
-    taken while the set of rows in the world did not change (most of them)."""
+    """callsign -> row for one set of world rows; shared by every snapshot taken while the set of
+    rows in the world did not change (most of them).  With the world's own callsign index
+    (World.rows_by_callsign, read-only and handed on from step to step) a lookup is a binary search
+    in world_rows; without it, a dict is built on first use (0.04 s at 100k aircraft, once per new
+    set of rows, i.e. at every step where an aircraft arrived or entered)."""
 
-    def __init__(self, world_rows: np.ndarray, callsign: np.ndarray):
+    def __init__(self, world_rows: np.ndarray, callsign: np.ndarray,
+                 world_index: dict[str, list[int]] | None = None):
         self.world_rows = world_rows
         self.callsign = callsign
+        self._world_index = world_index
         self._rows: dict[str, int] | None = None
 
     def get(self, callsign: str) -> int | None:
+        if self._world_index is not None:
+            for world_row in self._world_index.get(callsign, ()):
+                row = int(np.searchsorted(self.world_rows, world_row))
+                if row < self.world_rows.size and self.world_rows[row] == world_row:
+                    return row
+            return None
         rows = self._rows
         if rows is None:
             rows = self._rows = {str(name): index for index, name in enumerate(self.callsign.tolist())}
@@ -108,6 +119,12 @@ class Snapshot:
         """Row of a callsign in this snapshot, or None if it is not in the world."""
         return self.index.get(callsign)
 
+    @cached_property
+    def flying(self) -> int:
+        """Aircraft active in normal or emergency mode, still flying to a fix (none: the run is
+        complete); counted once per snapshot, not at every GET /api/simulation."""
+        return int(np.count_nonzero((self.status == "active") & ((self.mode == "normal") | (self.mode == "emergency"))))
+
     def threats_of(self, row: int) -> list[str]:
         """Callsigns in the close threat set of the aircraft at ``row`` (those it yields to)."""
         return self.callsign[self.threat_other[self.threat_owner == row]].tolist()
@@ -116,18 +133,26 @@ class Snapshot:
         """Callsigns of the aircraft that have ``row`` in their close threat set (yield to it)."""
         return self.callsign[self.threat_owner[self.threat_other == row]].tolist()
 
-    @cached_property
-    def threat_lists(self) -> tuple[list[list[str]], list[list[str]]]:
-        """(threats, yielding) per row, for every row at once (grouped, not one scan per row)."""
-        return _group(self.threat_owner, self.threat_other, self.callsign), \
-            _group(self.threat_other, self.threat_owner, self.callsign)
+    def threat_lists(self, rows: np.ndarray) -> tuple[list[list[str]], list[list[str]]]:
+        """(threats, yielding) of each of ``rows``, in the order given: grouped once over the pairs of
+        those rows only, so a page of aircraft costs its own pairs (at 100k aircraft grouping every
+        row took 0.8 s for a page of 1000)."""
+        return _group(self.threat_owner, self.threat_other, self.callsign, rows), \
+            _group(self.threat_other, self.threat_owner, self.callsign, rows)
 
 
-def _group(key: np.ndarray, value: np.ndarray, names: np.ndarray) -> list[list[str]]:
-    order = np.argsort(key, kind="stable")
-    bounds = np.searchsorted(key[order], np.arange(names.shape[0] + 1))
-    labels = names[value[order]].tolist()
-    return [labels[bounds[i]:bounds[i + 1]] for i in range(names.shape[0])]
+def _group(key: np.ndarray, value: np.ndarray, names: np.ndarray, rows: np.ndarray) -> list[list[str]]:
+    """names[value] of the pairs whose key is each of ``rows``, a list per row (pair order kept)."""
+    wanted = np.zeros(names.shape[0], dtype=bool)
+    wanted[rows] = True
+    pick = np.flatnonzero(wanted[key])
+    keys = key[pick]
+    order = np.argsort(keys, kind="stable")
+    keys = keys[order]
+    labels = names[value[pick[order]]].tolist()
+    lo = np.searchsorted(keys, rows, side="left").tolist()
+    hi = np.searchsorted(keys, rows, side="right").tolist()
+    return [labels[a:b] for a, b in zip(lo, hi)]
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -219,7 +244,7 @@ def build_snapshot(sim: Simulation, *, version: int, running: bool, sim_speed: f
     if previous is not None and np.array_equal(previous.index.world_rows, rows):
         index = previous.index
     else:
-        index = RowIndex(_frozen(rows), _frozen(world.callsign[rows]))
+        index = RowIndex(_frozen(rows), _frozen(world.callsign[rows]), world.rows_by_callsign())
     row_of = np.full(world.size, -1, dtype=np.int64)
     row_of[rows] = np.arange(rows.size)
 

@@ -65,12 +65,26 @@ def test_snapshot_threat_pairs_index_its_rows(service: SimulationService) -> Non
     snapshot = service.snapshot()
     owners = set(snapshot.callsign[snapshot.threat_owner].tolist())
     assert owners <= {"A1", "A2", "A3", "A4", "A5"}
-    threats, yielding = snapshot.threat_lists
-    for row in range(snapshot.size):
-        assert sorted(threats[row]) == sorted(snapshot.threats_of(row))
-        assert sorted(yielding[row]) == sorted(snapshot.yielding_to(row))
+    threats, yielding = snapshot.threat_lists(np.arange(snapshot.size))
     # A5 (class 2) senses nobody at t = 0 (all > R_s away); the stream's neighbours are 3.5 apart
     assert threats[snapshot.row("A5")] == []
+
+
+def test_a_pages_threat_lists_are_its_rows_lists_in_its_order() -> None:
+    service = SimulationService(load_scenario("sector_random_50"), paused=True)
+    service.step(5)
+    snapshot = service.snapshot()
+    everyone = np.arange(snapshot.size)
+    threats, yielding = snapshot.threat_lists(everyone)
+    for row in everyone:
+        assert threats[row] == snapshot.callsign[snapshot.threat_other[snapshot.threat_owner == row]].tolist()
+        assert yielding[row] == snapshot.callsign[snapshot.threat_owner[snapshot.threat_other == row]].tolist()
+        assert threats[row] == snapshot.threats_of(row) and yielding[row] == snapshot.yielding_to(row)
+    assert sum(map(len, threats)) == snapshot.threat_owner.size > 0
+    page = everyone[::-3]
+    assert snapshot.threat_lists(page) == ([threats[row] for row in page], [yielding[row] for row in page])
+    listed, matched = service.aircraft_list(offset=10, limit=7)
+    assert matched == snapshot.size and [a["threats"] for a in listed] == threats[10:17]
 
 
 def test_snapshot_drops_finished_rows(service: SimulationService) -> None:

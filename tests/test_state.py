@@ -52,3 +52,37 @@ def test_index_of_agrees_with_a_scan_on_random_worlds() -> None:
                 world.index_of(name)
         else:
             assert world.index_of(name) == expected
+
+
+def test_a_copy_keeps_the_index_and_a_pickle_drops_it() -> None:
+    import pickle
+
+    world = rows(["A", "B", "C"])
+    assert world.index_of("C") == 2
+    twin = world.copy()
+    assert "_rows_by_callsign" in twin.__dict__            # handed on: the copy does not index again
+    twin.status[2] = Status.EXITED                        # statuses are the copy's own
+    with pytest.raises(KeyError):
+        twin.index_of("C")
+    assert world.index_of("C") == 2
+    twin.callsign = np.array(["C", "B", "A"], dtype=object)   # replaced on the copy: re-indexed there only
+    assert twin.index_of("C") == 0 and world.index_of("A") == 0 and world.index_of("C") == 2
+    restored = pickle.loads(pickle.dumps(world))
+    assert "_rows_by_callsign" not in restored.__dict__      # not in checkpoints or the step process's frames
+    assert restored.index_of("B") == 1
+    assert "_rows_by_callsign" not in rows(["A"]).copy().__dict__   # nothing to hand on before a lookup
+
+
+def test_concat_extends_the_index_without_touching_the_old_one() -> None:
+    world = rows(["A", "B"])
+    assert world.index_of("B") == 1
+    world.status[1] = Status.EXITED
+    joined = concat(world, rows(["B", "C"]))
+    assert "_rows_by_callsign" in joined.__dict__            # extended, not rebuilt
+    assert joined.rows_by_callsign() == {"A": [0], "B": [1, 2], "C": [3]}
+    assert joined.index_of("B") == 2 and joined.index_of("C") == 3
+    assert world.rows_by_callsign() == {"A": [0], "B": [1]}    # the old world's own index is unchanged
+    with pytest.raises(KeyError):
+        world.index_of("C")
+    fresh = concat(rows(["A"]), rows(["A"]))                # nothing to extend: indexed on first use
+    assert "_rows_by_callsign" not in fresh.__dict__ and fresh.index_of("A") == 0
