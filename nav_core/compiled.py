@@ -630,9 +630,10 @@ def _threat_at(t, h, v, w, radius, cos_h, sin_h, cos_m, sin_m):
     return radius * (sin_f - sin_h) + straight * cos_f, radius * (cos_h - cos_f) + straight * sin_f
 
 
-def _threat_setup(p, has_turn, psi_j, speed_j, w_j):
+def _threat_setup(p, has_turn, heading_terms, speed_j, w_j):
     """Per pair, what the threat's predicted displacement needs once (resolution._threat_displacement):
-    turning, h, v, w, the turn radius v / w, cos/sin of the heading now and once the turn ends."""
+    turning, h, v, w, the turn radius v / w, cos/sin of the heading now and once the turn ends (read
+    from heading_terms (5, P): heading, its cos and sin, cos and sin of heading + w THREAT_TURN_MEMORY)."""
     turning = False
     h = 0.0
     v = 0.0
@@ -643,17 +644,16 @@ def _threat_setup(p, has_turn, psi_j, speed_j, w_j):
     sin_m = 0.0
     radius = 0.0
     if has_turn:
-        h = psi_j[p]
+        h = heading_terms[0, p]
         v = speed_j[p]
         w = w_j[p]
-        cos_h = math.cos(h)
-        sin_h = math.sin(h)
+        cos_h = heading_terms[1, p]
+        sin_h = heading_terms[2, p]
         turning = abs(w) > TURNING_RATE
         if turning:
             radius = v / w
-            final = h + w * THREAT_TURN_MEMORY
-            cos_m = math.cos(final)
-            sin_m = math.sin(final)
+            cos_m = heading_terms[3, p]
+            sin_m = heading_terms[4, p]
     return turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m
 
 
@@ -896,7 +896,7 @@ def _own_velocity_par(R, K, mean_speed, psi_end, block_rows):
 
 
 def _nearest_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, owner_row, dx, dy, vjx, vjy, need2,
-                   twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn, v3x_row, v3y_row, best, entry, end):
+                   twice, has_twice, vel_x, vel_y, heading_terms, speed_j, w_j, has_turn, v3x_row, v3y_row, best, entry, end):
     """Pairs lo..hi-1 of resolution.nearest_approach, per element: best d2, entry time, end d2 (writes
     only those pairs' rows of best, entry, end)."""
     for p in range(lo, hi):
@@ -904,7 +904,7 @@ def _nearest_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, owner
         recip = has_twice and twice[p]
         vx0 = vel_x[o] if recip else 0.0
         vy0 = vel_y[o] if recip else 0.0
-        turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m = _threat_setup(p, has_turn, psi_j, speed_j, w_j)
+        turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m = _threat_setup(p, has_turn, heading_terms, speed_j, w_j)
         for k in range(K):
             best[p, k], entry[p, k], end[p, k] = _pair_path(
                 dx[p], dy[p], need2[p], t_mid[o, k], t_end[o, k], T[o, k],
@@ -914,7 +914,7 @@ def _nearest_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, owner
 
 
 def _nearest_approach(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, dx, dy,
-                      vjx, vjy, need2, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn):
+                      vjx, vjy, need2, twice, has_twice, vel_x, vel_y, heading_terms, speed_j, w_j, has_turn):
     """(P, K) best d2, entry time, end d2 (resolution.nearest_approach, per element).  Own arrays are
     (R, K) (the wrapper repeats a (R, 1) column along the candidates)."""
     P = owner_row.shape[0]
@@ -923,12 +923,12 @@ def _nearest_approach(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, p
     end = np.empty((P, K))
     v3x_row, v3y_row = _own_velocity(t_mid.shape[0], K, mean_speed, psi_end)
     _nearest_block(0, P, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, owner_row, dx, dy, vjx, vjy, need2, twice,
-                   has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn, v3x_row, v3y_row, best, entry, end)
+                   has_twice, vel_x, vel_y, heading_terms, speed_j, w_j, has_turn, v3x_row, v3y_row, best, entry, end)
     return best, entry, end
 
 
 def _nearest_approach_par(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, dx, dy,
-                          vjx, vjy, need2, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn, block_rows,
+                          vjx, vjy, need2, twice, has_twice, vel_x, vel_y, heading_terms, speed_j, w_j, has_turn, block_rows,
                           block_pairs):
     """_nearest_approach in parallel: the own velocities over blocks of rows, the pairs over blocks of pairs."""
     P = owner_row.shape[0]
@@ -939,7 +939,7 @@ def _nearest_approach_par(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_spee
     blocks = (P + block_pairs - 1) // block_pairs
     for b in prange(blocks):
         _nearest_block(b * block_pairs, min(P, (b + 1) * block_pairs), t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K,
-                       owner_row, dx, dy, vjx, vjy, need2, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j,
+                       owner_row, dx, dy, vjx, vjy, need2, twice, has_twice, vel_x, vel_y, heading_terms, speed_j, w_j,
                        has_turn, v3x_row, v3y_row, best, entry, end)
     return best, entry, end
 
@@ -1014,7 +1014,7 @@ def _turning_at(times, o, k, first, ax, ay, h, v, w, radius, cos_h, sin_h, cos_m
         ax[k], ay[k] = _threat_at(times[o, k], h, v, w, radius, cos_h, sin_h, cos_m, sin_m)
 
 
-def _threat_pair(p, o, K, t_mid, t_end, T, vjx, vjy, psi_j, speed_j, w_j, has_turn, first_mid, first_end, first_T,
+def _threat_pair(p, o, K, t_mid, t_end, T, vjx, vjy, heading_terms, speed_j, w_j, has_turn, first_mid, first_end, first_T,
                  a1x, a1y, a2x, a2y, a3x, a3y):
     """One threat's displacements at the phase ends of every candidate of its owner o, into (K,)
     scratch (resolution._threat_displacement): straight at its sensed velocity, or along its
@@ -1034,7 +1034,7 @@ def _threat_pair(p, o, K, t_mid, t_end, T, vjx, vjy, psi_j, speed_j, w_j, has_tu
             a3x[k] = ux * TT
             a3y[k] = uy * TT
         return
-    turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m = _threat_setup(p, True, psi_j, speed_j, w_j)
+    turning, h, v, w, radius, cos_h, sin_h, cos_m, sin_m = _threat_setup(p, True, heading_terms, speed_j, w_j)
     if not turning:
         for k in range(K):
             tm = t_mid[o, k]
@@ -1054,7 +1054,7 @@ def _threat_pair(p, o, K, t_mid, t_end, T, vjx, vjy, psi_j, speed_j, w_j, has_tu
 
 
 def _violations_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, owner_row, starts, dx, dy, vjx, vjy,
-                      need, separation, horizon, firm, has_firm, twice, has_twice, vel_x, vel_y, psi_j, speed_j,
+                      need, separation, horizon, firm, has_firm, twice, has_twice, vel_x, vel_y, heading_terms, speed_j,
                       w_j, has_turn, worst_weight, firm_weight, soon_offset, depth_offset, opening, v3x_row,
                       v3y_row, feasible, conflict_cost, firm_violated, end_ratio, clearance):
     """Rows lo..hi-1 of resolution.reduce_violations fused: per row (its run starts[r]..starts[r+1],
@@ -1130,7 +1130,7 @@ def _violations_block(lo, hi, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, ow
                 _first_equal(t_end, o, K, first_end)
                 _first_equal(T, o, K, first_T)
                 shared = True
-            _threat_pair(p, o, K, t_mid, t_end, T, vjx, vjy, psi_j, speed_j, w_j, has_turn, first_mid, first_end,
+            _threat_pair(p, o, K, t_mid, t_end, T, vjx, vjy, heading_terms, speed_j, w_j, has_turn, first_mid, first_end,
                          first_T, a1x, a1y, a2x, a2y, a3x, a3y)
             recip = has_twice and twice[p]
             if recip:
@@ -1226,7 +1226,7 @@ def _candidates_of_pair(K, r0x, r0y, n_p, n2, sep, Tp, root_d0, inside, limit, i
 
 def _reduce_violations(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, starts, dx,
                        dy, vjx, vjy, need, separation, horizon, firm, has_firm, twice, has_twice, vel_x, vel_y,
-                       psi_j, speed_j, w_j, has_turn, worst_weight, firm_weight, soon_offset, depth_offset,
+                       heading_terms, speed_j, w_j, has_turn, worst_weight, firm_weight, soon_offset, depth_offset,
                        opening):
     """resolution.reduce_violations fused, every row (_violations_block): (feasible, conflict_cost,
     firm_violated, end_ratio, clearance), (rows, K) each."""
@@ -1238,7 +1238,7 @@ def _reduce_violations(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, 
     clearance = np.empty((rows, K))
     v3x_row, v3y_row = _own_velocity(t_mid.shape[0], K, mean_speed, psi_end)
     _violations_block(0, rows, t_mid, t_end, T, mid_x, mid_y, end_x, end_y, K, owner_row, starts, dx, dy, vjx, vjy,
-                      need, separation, horizon, firm, has_firm, twice, has_twice, vel_x, vel_y, psi_j, speed_j,
+                      need, separation, horizon, firm, has_firm, twice, has_twice, vel_x, vel_y, heading_terms, speed_j,
                       w_j, has_turn, worst_weight, firm_weight, soon_offset, depth_offset, opening, v3x_row,
                       v3y_row, feasible, conflict_cost, firm_violated, end_ratio, clearance)
     return feasible, conflict_cost, firm_violated, end_ratio, clearance
@@ -1246,7 +1246,7 @@ def _reduce_violations(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, 
 
 def _reduce_violations_par(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_speed, psi_end, K, owner_row, starts,
                            dx, dy, vjx, vjy, need, separation, horizon, firm, has_firm, twice, has_twice, vel_x,
-                           vel_y, psi_j, speed_j, w_j, has_turn, worst_weight, firm_weight, soon_offset,
+                           vel_y, heading_terms, speed_j, w_j, has_turn, worst_weight, firm_weight, soon_offset,
                            depth_offset, opening, block_rows):
     """_reduce_violations over blocks of rows in parallel (each block writes only its rows' outputs)."""
     rows = starts.shape[0]
@@ -1260,7 +1260,7 @@ def _reduce_violations_par(t_mid, t_end, T, mid_x, mid_y, end_x, end_y, mean_spe
     for b in prange(blocks):
         _violations_block(b * block_rows, min(rows, (b + 1) * block_rows), t_mid, t_end, T, mid_x, mid_y, end_x,
                           end_y, K, owner_row, starts, dx, dy, vjx, vjy, need, separation, horizon, firm, has_firm,
-                          twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn, worst_weight, firm_weight,
+                          twice, has_twice, vel_x, vel_y, heading_terms, speed_j, w_j, has_turn, worst_weight, firm_weight,
                           soon_offset, depth_offset, opening, v3x_row, v3y_row, feasible, conflict_cost,
                           firm_violated, end_ratio, clearance)
     return feasible, conflict_cost, firm_violated, end_ratio, clearance
@@ -1358,6 +1358,7 @@ def _i64(a: Any) -> np.ndarray:
 
 
 _EMPTY = np.zeros(0)
+_EMPTY_TERMS = np.zeros((5, 0))
 
 
 def _constants(params: Any) -> dict[str, float]:
@@ -1469,11 +1470,21 @@ def _reciprocal_columns(reciprocal: np.ndarray | None, velocity: tuple[np.ndarra
 
 
 def _turn_columns(threat_turn: tuple | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """(psi_j, speed_j, w_j, has_turn): the threats' present turn for their predicted paths, or empties."""
+    """(heading_terms, speed_j, w_j, has_turn): the threats' present turn for their predicted paths, or
+    empties.  heading_terms (5, P): psi_j, cos psi_j, sin psi_j, and cos, sin of psi_j + w_j
+    THREAT_TURN_MEMORY (the heading once the predicted turn ends), from threat_turn's last four
+    entries when it has them (the engine computes them once per aircraft and step), else here, with
+    numpy, as resolution._threat_displacement computes them."""
     if threat_turn is None:
-        return _EMPTY, _EMPTY, _EMPTY, False
-    psi_j, speed_j, w_j = (_f64(a) for a in threat_turn)
-    return psi_j, speed_j, w_j, True
+        return _EMPTY_TERMS, _EMPTY, _EMPTY, False
+    psi_j, speed_j, w_j = (_f64(a) for a in threat_turn[:3])
+    if len(threat_turn) == 7:
+        trig = [np.asarray(a, dtype=np.float64) for a in threat_turn[3:]]
+    else:
+        turned = psi_j + w_j * THREAT_TURN_MEMORY
+        trig = [np.cos(psi_j), np.sin(psi_j), np.cos(turned), np.sin(turned)]
+    return np.ascontiguousarray(np.stack([psi_j, *trig])), speed_j, w_j, True
+
 
 def predicted_offsets(dx: np.ndarray, dy: np.ndarray, rvx: np.ndarray, rvy: np.ndarray, horizon: np.ndarray,
                       sensing_radius: float, right_bias: np.ndarray | float = 0.0
@@ -1536,11 +1547,11 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
     ensure_compiled()
     own2, shape = _own_columns(own)
     twice, has_twice, vel_x, vel_y = _reciprocal_columns(reciprocal, velocity)
-    psi_j, speed_j, w_j, has_turn = _turn_columns(threat_turn)
+    heading_terms, speed_j, w_j, has_turn = _turn_columns(threat_turn)
     owner = _i64(owner_row)
     K = int(shape[1])
     inputs = (*own2, K, owner, _f64(dx), _f64(dy), _f64(vjx), _f64(vjy), _f64(need2), twice, has_twice, vel_x, vel_y,
-              psi_j, speed_j, w_j, has_turn)
+              heading_terms, speed_j, w_j, has_turn)
     block = max(1, BLOCK_WORK // max(K, 1))               # pairs per block: ~BLOCK_WORK pair-candidates
     if _use_parallel(owner.shape[0], 2 * block, parallel):
         return _nearest_approach_par(*inputs, BLOCK_ROWS, block)
@@ -1580,11 +1591,11 @@ def reduce_violations(own: tuple, owner_local: np.ndarray, starts: np.ndarray, d
     twice, has_twice, vel_x, vel_y = _reciprocal_columns(reciprocal, velocity)
     has_firm = firm is not None
     firm_ = np.ascontiguousarray(firm, dtype=np.bool_) if has_firm else np.zeros(0, dtype=np.bool_)
-    psi_j, speed_j, w_j, has_turn = _turn_columns(threat_turn)
+    heading_terms, speed_j, w_j, has_turn = _turn_columns(threat_turn)
     offset = float(res.PENALTY_OFFSET)
     opening = 1.0 - float(res.OPENING_TOLERANCE)
     inputs = (*own2, K, owner, runs, _f64(dx), _f64(dy), _f64(vjx), _f64(vjy), _f64(need), _f64(separation),
-              _f64(horizon), firm_, has_firm, twice, has_twice, vel_x, vel_y, psi_j, speed_j, w_j, has_turn,
+              _f64(horizon), firm_, has_firm, twice, has_twice, vel_x, vel_y, heading_terms, speed_j, w_j, has_turn,
               float(res.WORST_WEIGHT), float(res.FIRM_WEIGHT), offset, offset, opening)
     rows = runs.shape[0]
     # rows per block: ~BLOCK_WORK pair-candidates at the mean run length

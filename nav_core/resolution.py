@@ -198,7 +198,7 @@ def breach_time(rx: np.ndarray, ry: np.ndarray, vx: np.ndarray, vy: np.ndarray, 
 def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.ndarray, vjx: np.ndarray,
                      vjy: np.ndarray, need2: np.ndarray, reciprocal: np.ndarray | None = None,
                      velocity: tuple[np.ndarray, np.ndarray] | None = None,
-                     threat_turn: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                     threat_turn: tuple[np.ndarray, ...] | None = None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(P, K) squared nearest predicted distance over the look-ahead for every pair and candidate,
     the predicted time the distance first drops below sqrt(need2) (inf: never within T), and the
@@ -207,7 +207,9 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
     reciprocal (P,) marks pairs of equal class, where the other aircraft resolves the same conflict
     from its side: each takes half, so own change of path (against holding the present velocity,
     ``velocity`` per row) counts twice in the relative motion.  threat_turn = (heading, speed, turn
-    rate) per pair: the threat is predicted along its present turn (else straight)."""
+    rate) per pair, optionally followed by cos and sin of the heading and of heading + turn rate x
+    THREAT_TURN_MEMORY (engine.threat_heading_terms; the compiled kernel reads them, this reference
+    computes the same values itself): the threat is predicted along its present turn (else straight)."""
     t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end = own
     o = owner_row
     tm, te, TT = t_mid[o], t_end[o], T[o]
@@ -230,7 +232,7 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
         vx_j, vy_j = vjx[:, None], vjy[:, None]
         j1x, j1y, j2x, j2y, j3x, j3y = vx_j * tm, vy_j * tm, vx_j * te, vy_j * te, vx_j * TT, vy_j * TT
     else:
-        psi_j, speed_j, w_j = (a[:, None] for a in threat_turn)
+        psi_j, speed_j, w_j = (a[:, None] for a in threat_turn[:3])   # (the trigonometry, if given, is the same)
         j1x, j1y = _threat_displacement(psi_j, speed_j, w_j, tm)
         j2x, j2y = _threat_displacement(psi_j, speed_j, w_j, te)
         j3x, j3y = _threat_displacement(psi_j, speed_j, w_j, TT)
@@ -375,7 +377,7 @@ def resolve(heading: np.ndarray, speed: np.ndarray, turn_rate_max: np.ndarray, p
             workspace_radius: float, own_radius: np.ndarray, reciprocal: np.ndarray | None = None,
             turn_rate_now: np.ndarray | None = None, replan_due: np.ndarray | None = None,
             bearing: np.ndarray | None = None,
-            threat_turn: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+            threat_turn: tuple[np.ndarray, ...] | None = None,
             firm: np.ndarray | None = None) -> Resolution:
     """Commands (psi_c, V_c) for M rows.  Per row: heading, |speed|, w_max at that speed, position;
     the nominal command from the field; the previous command; the look-ahead.  Per pair (sorted by
