@@ -13,7 +13,7 @@ work per agent should stay constant and the per-step time should grow linearly w
 cKDTree engine, a naive engine (same maths, neighbour search by a dense all-pairs distance matrix,
 O(N^2), recomputed every step) is timed at small N.
 
-    python bench/step_bench.py [--quick] [--json OUT]
+    python bench/step_bench.py [--quick] [--json OUT] [--world stress|sector]
 
 --quick stops at N = 10k.  Runs single-threaded (the targets are "on one core"), except the
 thread-scaling section (--no-thread-scaling skips it, --thread-scaling-only runs just it).
@@ -27,6 +27,12 @@ eps = 2 d / R_w^2 (eps R_w^2 / (2 d) = 1), dt = 0.05.  Every copy starts from th
 runs a few untimed warm-up steps, then timed steps (time.perf_counter and time.process_time);
 the reported figure is the median step time / N.  On a shared machine the wall times pick up
 other load; the CPU-time column does much less.
+
+``--world sector`` times ATC traffic instead: bench/server_bench.py's (nav_core.generator.random_sector,
+seed 7, a sector of radius 60 sqrt(N / 50) nm: the density of the bundled 50-aircraft sector,
+5-nm separation, 20-nm sensing, dt 1 s, aircraft leaving at their fixes), flown 30 s before the
+copies are taken, where about one aircraft in ten is in conflict at a step, against the stress
+world above, where nearly all are.
 """
 
 from __future__ import annotations
@@ -51,6 +57,8 @@ from scipy.spatial import cKDTree
 
 from nav_core import compiled
 from nav_core.engine import Simulation
+from nav_core.generator import random_sector
+from nav_core.scenario import build_simulation
 from nav_core.params import GuardParams, MotionLimits, NFParams, StepConfig
 from nav_core.state import Mode, Profile, World, make_rows
 
@@ -155,6 +163,18 @@ def build_scenario(n: int, *, neighbours: float = 10.0, mixed_priority: bool = F
     eps = 2.0 * ARRIVAL_RADIUS / R_w**2                # eps R_w^2 / (2 d) <= 1
     params = NFParams(workspace_radius=R_w, sensing_radius=SENSING_RADIUS, eps=eps)
     return Scenario(world=world, config=StepConfig(params=params, limits=limits, dt=DT), workspace_radius=R_w)
+
+
+SECTOR_LEAD_STEPS = 30  # the sector traffic is flown this long before it is timed (conflicts under way)
+
+
+def sector_scenario(n: int, seed: int = 7) -> Scenario:
+    """bench/server_bench.py's traffic of n aircraft (--world sector), SECTOR_LEAD_STEPS s into its flight."""
+    sim = build_simulation(random_sector(n, seed=seed, sector_radius=60.0 * math.sqrt(n / 50.0), duration=36_000.0,
+                                         name=f"sector_{n}"))
+    for _ in range(SECTOR_LEAD_STEPS):
+        sim.step()
+    return Scenario(world=sim.world.copy(), config=sim.config, workspace_radius=sim.config.params.workspace_radius)
 
 
 def check_separation(position: np.ndarray, min_distance: float) -> None:
@@ -423,6 +443,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", metavar="OUT", help="write the results as JSON")
     parser.add_argument("--neighbours", type=float, default=10.0, help="mean others within R_s (density)")
     parser.add_argument("--mixed-priority", action="store_true", help="classes 1..3 at random instead of all 1")
+    parser.add_argument("--world", choices=("stress", "sector"), default="stress",
+                        help="stress: everybody in conflict (default); sector: the server bench's ATC traffic")
     parser.add_argument("--no-naive", action="store_true", help="skip the all-pairs comparison")
     parser.add_argument("--no-law-comparison", action="store_true", help="skip envelope law vs paper's law")
     parser.add_argument("--no-kernel-comparison", action="store_true",
@@ -437,9 +459,13 @@ def main(argv: list[str] | None = None) -> int:
 
     ns = QUICK_NS if args.quick else FULL_NS
     began = time.perf_counter()
-    print(f"nav_core step benchmark: r={RADIUS} R_s={SENSING_RADIUS} u_d={DESIRED_SPEED} dt={DT} d={ARRIVAL_RADIUS}, "
-          f"~{args.neighbours:g} others within R_s, {'classes 1..3' if args.mixed_priority else 'class 1'}, "
-          f"profile aircraft, single thread")
+    if args.world == "sector":
+        print("nav_core step benchmark: the server bench's ATC traffic (random_sector, seed 7, the bundled sector's "
+              "density; 5-nm separation, 20-nm sensing, dt 1 s), single thread")
+    else:
+        print(f"nav_core step benchmark: r={RADIUS} R_s={SENSING_RADIUS} u_d={DESIRED_SPEED} dt={DT} "
+              f"d={ARRIVAL_RADIUS}, ~{args.neighbours:g} others within R_s, "
+              f"{'classes 1..3' if args.mixed_priority else 'class 1'}, profile aircraft, single thread")
     print(f"python {platform.python_version()}, numpy {np.__version__}, "
           f"scipy {__import__('scipy').__version__}, {platform.machine()}")
     print(f"each world copy runs {ROUND_STEPS} steps (warm-up, then timed) from the initial layout; columns:")
@@ -452,7 +478,9 @@ def main(argv: list[str] | None = None) -> int:
     scenarios: dict[int, Scenario] = {}
 
     def scenario(n: int) -> Scenario:
-        if n not in scenarios:
+        if n not in scenarios and args.world == "sector":
+            scenarios[n] = sector_scenario(n)
+        elif n not in scenarios:
             scenarios[n] = build_scenario(n, neighbours=args.neighbours, mixed_priority=args.mixed_priority)
             check_separation(scenarios[n].world.position, 2.0 * RADIUS + MARGIN)
         return scenarios[n]
