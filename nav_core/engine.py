@@ -132,7 +132,7 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
               delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
               sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
               dist2: np.ndarray | None = None, counts: np.ndarray | None = None,
-              extra: FilterPairs | None = None, threat_headings: np.ndarray | None = None) -> NFInputs:
+              extra: FilterPairs | None = None, traffic: "Traffic | None" = None) -> NFInputs:
     """u_i and w_i of the controlled rows, with the envelope applied: the envelope law for aircraft
     rows (``guard.law = "envelope"``, the default), the paper's law for unicycles (always) and for
     every row with ``guard.law = "paper"``.
@@ -142,7 +142,8 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
     (dist2 = |q_i - q_j|^2 and counts = pairs per row if known); J = J_i of the rows;
     sensed_velocity = (vx, vy) of every world row (last inputs at current headings); extra = the
     envelope filter's last-resort pairs (FilterPairs, owner rows among ``rows``), if any;
-    threat_headings = threat_heading_terms(world) of every world row (computed here if not given).
+    traffic = traffic_of(world): what the envelope law's pairs read of every world row (computed here
+    if not given).
 
     The rows are processed in blocks of BLOCK_ROWS with their contiguous run of pairs: the same
     arithmetic, on arrays small enough to stay in cache (a loop over blocks, not over agents).
@@ -158,11 +159,11 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
     if config.guard.law != "envelope" or not aircraft.any():
         return _blocks(_paper_block, world, rows, owner_row, pairs, (dx, dy), radius_sum, J, sensed_velocity, config,
                        dist2, counts, no_filter_pairs(), None)
-    if threat_headings is None:
-        threat_headings = threat_heading_terms(world)
+    if traffic is None:
+        traffic = traffic_of(world)
     if aircraft.all():
         return _blocks(_envelope_block, world, rows, owner_row, pairs, (dx, dy), radius_sum, J, sensed_velocity,
-                       config, dist2, counts, extra, threat_headings)
+                       config, dist2, counts, extra, traffic)
     # mixed profiles: the envelope law for aircraft rows, the paper's for unicycles, then merged
     parts = []
     for law_block, mask in ((_envelope_block, aircraft), (_paper_block, ~aircraft)):
@@ -178,7 +179,7 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
         sub_extra.owner_row = local[sub_extra.owner_row]
         parts.append((sub_rows, _blocks(law_block, world, rows[sub_rows], sub_owner, sub_pairs, (dx[keep], dy[keep]),
                                         radius_sum[keep], J[sub_rows], sensed_velocity, config, dist2[keep],
-                                        sub_counts, sub_extra, threat_headings)))
+                                        sub_counts, sub_extra, traffic)))
     merged = {}
     for name in NFInputs.__dataclass_fields__:
         first = getattr(parts[0][1], name)
@@ -189,21 +190,33 @@ def nf_inputs(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: Pair
     return NFInputs(**merged)
 
 
-def threat_heading_terms(world: World, J: np.ndarray | None = None) -> np.ndarray:
-    """(4, N): cos and sin of every row's heading (J = J_i of every row, if known), and of its heading
-    once its present turn has gone on for THREAT_TURN_MEMORY s (psi + w THREAT_TURN_MEMORY): what the
-    envelope filter's prediction of each threat needs, once per aircraft and step instead of once per
-    pair and kernel call (at 10k aircraft, 4 of the ~8 sines and cosines per pair of the first pass)."""
+@dataclass(frozen=True)
+class Traffic:
+    """What the envelope law's pairs read of every world row, once per step (a block of rows gathers
+    from these; computed per block, they cost O(N) each, O(N^2 / BLOCK_ROWS) a step)."""
+
+    rank: np.ndarray             # (N,) c_i as the threat sets use it (state.effective_priority)
+    speed: np.ndarray            # (N,) present speed, 0 for rows not in the world
+    heading_terms: np.ndarray    # (4, N) cos, sin of psi_j and of psi_j + w_j THREAT_TURN_MEMORY
+
+
+def traffic_of(world: World, J: np.ndarray | None = None) -> Traffic:
+    """The Traffic of a world (J = J_i of every row, if known).  heading_terms: cos and sin of every
+    row's heading, and of its heading once its present turn has gone on for THREAT_TURN_MEMORY s:
+    what the filter's prediction of each threat needs, once per aircraft and step instead of once
+    per pair and kernel call (at 10k aircraft, 4 of the ~8 sines and cosines per pair of the first
+    pass)."""
     if J is None:
         J = control.heading_vector(world.heading)
     turned = world.heading + world.turn_rate * THREAT_TURN_MEMORY
-    return np.stack([J[:, 0], J[:, 1], np.cos(turned), np.sin(turned)])
+    return Traffic(rank=effective_priority(world), speed=np.where(in_world(world), world.speed, 0.0),
+                   heading_terms=np.stack([J[:, 0], J[:, 1], np.cos(turned), np.sin(turned)]))
 
 
 def _blocks(block, world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: PairList,
             delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
             sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig, dist2: np.ndarray,
-            counts: np.ndarray, extra: FilterPairs, threat_headings: np.ndarray | None) -> NFInputs:
+            counts: np.ndarray, extra: FilterPairs, traffic: Traffic | None) -> NFInputs:
     """One law over its rows, BLOCK_ROWS rows at a time with their contiguous run of pairs."""
     dx, dy = delta
     edges = np.arange(0, rows.size + BLOCK_ROWS, BLOCK_ROWS).clip(max=rows.size)
@@ -221,7 +234,7 @@ def _blocks(block, world: World, rows: np.ndarray, owner_row: np.ndarray, pairs:
         block_extra = extra.take(np.arange(extra_bounds[b], extra_bounds[b + 1]), owner_offset=r0)
         parts.append(block(world, rows[r0:r1], owner_row[p0:p1] - r0, block_pairs, (dx[p0:p1], dy[p0:p1]),
                            radius_sum[p0:p1], J[r0:r1], sensed_velocity, config, dist2[p0:p1], block_counts,
-                           block_extra, threat_headings))
+                           block_extra, traffic))
     if len(parts) == 1:
         return parts[0]
     return NFInputs(**{name: np.concatenate([getattr(part, name) for part in parts], axis=0)
@@ -255,9 +268,9 @@ def _paper_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs: P
                  delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
                  sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
                  dist2: np.ndarray, counts: np.ndarray, extra: FilterPairs | None = None,
-                 threat_headings: np.ndarray | None = None) -> NFInputs:
+                 traffic: Traffic | None = None) -> NFInputs:
     """The paper's law (spec "Control") for one block of rows, then the envelope (``extra`` and
-    ``threat_headings`` unused)."""
+    ``traffic`` unused)."""
     params = config.params
     position, heading = world.position, world.heading
     q, target = position[rows], world.target[rows]
@@ -307,8 +320,8 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
                     delta: tuple[np.ndarray, np.ndarray], radius_sum: np.ndarray, J: np.ndarray,
                     sensed_velocity: tuple[np.ndarray, np.ndarray], config: StepConfig,
                     dist2: np.ndarray, counts: np.ndarray, extra: FilterPairs | None = None,
-                    threat_headings: np.ndarray | None = None) -> NFInputs:
-    """The envelope law for one block of rows (threat_headings: threat_heading_terms of every world row).
+                    traffic: Traffic | None = None) -> NFInputs:
+    """The envelope law for one block of rows (traffic: traffic_of the world, else computed here).
 
     1. Guidance: the paper's Phi_i on predicted relative geometry (each close threat where it will
        be nearest within the look-ahead, delta*_ij); nominal heading = the descent direction of
@@ -372,7 +385,9 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
     # --- 2. safety filter ------------------------------------------------------------------------------
     previous = world.command_heading[rows]
     previous = np.where(np.isnan(previous), heading, previous)
-    rank = effective_priority(world)
+    if traffic is None:
+        traffic = traffic_of(world)
+    rank = traffic.rank
     other, owner = pairs.other, pairs.owner
     filter_owner_row, filter_dx, filter_dy, filter_sum = owner_row, dx, dy, radius_sum
     # will not yield: a higher class, class 0, or an equal class that reported at its last step that it
@@ -397,9 +412,8 @@ def _envelope_block(world: World, rows: np.ndarray, owner_row: np.ndarray, pairs
                    filter_owner_row, filter_dx, filter_dy, vjx, vjy, filter_sum, guard.margin, guard.headings,
                    params.workspace_radius, world.radius[rows], reciprocal, world.turn_rate[rows],
                    (rows + world.step_index) % REPLAN_EVERY == 0, np.where(env.forward_only, bearing, nominal_heading),
-                   (world.heading.take(other), np.where(in_world(world), world.speed, 0.0).take(other),
-                    world.turn_rate.take(other),
-                    *(threat_headings if threat_headings is not None else threat_heading_terms(world)).take(other, axis=1)),
+                   (world.heading.take(other), traffic.speed.take(other), world.turn_rate.take(other),
+                    *traffic.heading_terms.take(other, axis=1)),
                    firm)
 
     # --- 3. execution: heading error -> turn rate, speed toward the command ---------------------------
@@ -653,7 +667,7 @@ class Simulation:
             law = nf_inputs(world, rows, owner_row, pairs, (dx_u.take(pair) * sign, dy_u.take(pair) * sign),
                             world.radius.take(owner) + world.radius.take(other), J_all[rows], sensed_velocity,
                             self.config, dist2=dist2_u.take(pair), counts=counts, extra=extra,
-                            threat_headings=threat_heading_terms(world, J_all))
+                            traffic=traffic_of(world, J_all) if self.config.guard.law == "envelope" else None)
             u_new[rows], w_new[rows] = law.u, law.w
             world.phi[rows] = law.phi
             world.speed_capped_steps[rows] += law.speed_bound
