@@ -727,8 +727,9 @@ class RunStore(RunReader):
 
     def _write_loop(self) -> None:
         stop = False
+        carry: list[Any] = []         # taken off the queue between two bulk writes, not handled yet
         while not stop:
-            items = [self._queue.get()]
+            items, carry = carry or [self._queue.get()], []
             while len(items) < BATCH_LIMIT and not isinstance(items[-1], _Flush):   # a flush waits for no later write
                 try:
                     items.append(self._queue.get_nowait())
@@ -743,11 +744,36 @@ class RunStore(RunReader):
                 # appended records first and release a records-only flush before the bulk writes
                 self._commit_writes([write for write in writes if write.kind == RECORD])
                 self._release([marker for marker in markers if marker.records_only])
-                self._commit_writes([write for write in writes if write.kind == BULK])
+                bulk = [write for write in writes if write.kind == BULK]
+                for position, write in enumerate(bulk):
+                    # one transaction per blob, and the records that came in meanwhile between two
+                    # (at 100k aircraft a checkpoint is 13 MB, a sample 1.5 MB)
+                    self._commit_writes([write])
+                    if position + 1 < len(bulk) and not carry:
+                        carry = self._records_meanwhile()
                 self._release([marker for marker in markers if not marker.records_only])
             else:
                 self._commit_writes(writes)
                 self._release(markers)
+
+    def _records_meanwhile(self) -> list[Any]:
+        """Commit the records (and release the records-only flushes) queued since the batch began, up
+        to the first other item, which is returned (with nothing after it taken) for the next batch."""
+        taken: list[Any] = []
+        rest: list[Any] = []
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if (isinstance(item, _Write) and item.kind == RECORD) or (isinstance(item, _Flush) and item.records_only):
+                taken.append(item)
+            else:
+                rest.append(item)
+                break
+        self._commit_writes([item for item in taken if isinstance(item, _Write)])
+        self._release([item for item in taken if isinstance(item, _Flush)])
+        return rest
 
     def _commit_writes(self, writes: list[_Write]) -> None:
         """Prepare ``writes`` (a failing one is dropped and reported at the next flush) and commit

@@ -310,6 +310,52 @@ def test_a_command_flush_does_not_wait_for_the_bulk_writes_queued_ahead_of_it(st
         assert db.execute("SELECT count(*) FROM samples WHERE run_id = ?", (run,)).fetchone()[0] == 1
 
 
+def test_a_command_flush_waits_for_one_bulk_write_in_progress_not_for_the_rest_of_its_batch(store: RunStore) -> None:
+    """Two samples in one batch of the writer, the first being prepared when an audit row arrives:
+    the audit row is committed and its records-only flush released between the two (one blob
+    transaction at a time), before the second sample is prepared; nothing is lost or reordered."""
+    run = store.start_run("r", {}, "api")
+    store.flush()
+    writer_busy, release_writer = threading.Event(), threading.Event()
+    started = [threading.Event(), threading.Event()]
+    release = [threading.Event(), threading.Event()]
+
+    def busy_write() -> list:                  # holds the writer, so that both samples queue up together
+        writer_busy.set()
+        assert release_writer.wait(10)
+        return []
+
+    def sample(k: int):
+        def prepare() -> list:
+            started[k].set()
+            assert release[k].wait(10)
+            return [("INSERT INTO samples (run_id, t, step, n, callsign, x, y, heading, speed, priority, mode, "
+                     "status) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [(run, float(k), k, 0, *([b""] * 8))])]
+        return prepare
+
+    store._submit(_Write(busy_write))
+    assert writer_busy.wait(5)
+    for k in range(2):
+        store._submit(_Write(sample(k), (run, float(k), k), kind=BULK))
+    release_writer.set()
+    assert started[0].wait(5)                   # the batch [sample 0, sample 1] is being written
+    store.add_command(run, seq_hint=None, t=1.0, step=1, name="patch_aircraft", source="api", client=None,
+                      params={"callsign": "A1"}, ok=True)
+    acknowledged = threading.Event()
+    flusher = threading.Thread(target=lambda: (store.flush(timeout=10, records_only=True), acknowledged.set()))
+    flusher.start()
+    time.sleep(0.1)
+    release[0].set()
+    assert acknowledged.wait(5), "the records-only flush waited for the second sample of the batch"
+    assert len(store.commands(run)[0]) == 1
+    assert started[1].wait(5)
+    release[1].set()
+    store.flush(timeout=10)
+    flusher.join(5)
+    with sqlite3.connect(store.path) as db:
+        assert [row[0] for row in db.execute("SELECT step FROM samples WHERE run_id = ? ORDER BY id", (run,))] == [0, 1]
+
+
 def test_checkpoints_waiting_behind_a_newer_one_of_the_same_run_are_not_encoded(store: RunStore) -> None:
     """A burst of command checkpoints (an operator's changes while paused) costs one encode per round:
     the superseded ones are skipped, a flush marker is a barrier, and other runs keep theirs."""
