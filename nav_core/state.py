@@ -136,6 +136,13 @@ class World:
     def _adopt_index(self, rows: dict[str, list[int]]) -> None:
         self.__dict__[_CALLSIGN_INDEX] = (self.callsign, self.callsign.shape[0], rows)
 
+    def share_index(self, other: "World") -> None:
+        """Take ``other``'s callsign index if it has one and this world has the same callsigns in the
+        same rows (a world that came back pickled from a step in another process)."""
+        index = other._indexed()
+        if index is not None and self._indexed() is None and np.array_equal(self.callsign, other.callsign):
+            self._adopt_index(index)
+
     def copy(self) -> "World":
         values = {}
         for f in fields(self):

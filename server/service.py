@@ -477,6 +477,7 @@ class SimulationService:
                 hook(work)
             if self._worker is not None:
                 work = self._worker.step(work)      # the same step, in the child process
+                work.world.share_index(base.world)  # it came back pickled, without the callsign index
             else:
                 work.step()
                 check_world_finite(work)

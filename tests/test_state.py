@@ -69,7 +69,11 @@ def test_a_copy_keeps_the_index_and_a_pickle_drops_it() -> None:
     assert twin.index_of("C") == 0 and world.index_of("A") == 0 and world.index_of("C") == 2
     restored = pickle.loads(pickle.dumps(world))
     assert "_rows_by_callsign" not in restored.__dict__      # not in checkpoints or the step process's frames
-    assert restored.index_of("B") == 1
+    restored.share_index(world)                             # the same callsigns: the index is taken back
+    assert restored.rows_by_callsign() is world.rows_by_callsign() and restored.index_of("B") == 1
+    other = rows(["A", "X", "C"])
+    other.share_index(world)                                # other callsigns: not taken
+    assert "_rows_by_callsign" not in other.__dict__ and other.index_of("X") == 1
     assert "_rows_by_callsign" not in rows(["A"]).copy().__dict__   # nothing to hand on before a lookup
 
 
