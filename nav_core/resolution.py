@@ -208,7 +208,7 @@ def nearest_approach(own: tuple, owner_row: np.ndarray, dx: np.ndarray, dy: np.n
     from its side: each takes half, so own change of path (against holding the present velocity,
     ``velocity`` per row) counts twice in the relative motion.  threat_turn = (heading, speed, turn
     rate) per pair, optionally followed by cos and sin of the heading and of heading + turn rate x
-    THREAT_TURN_MEMORY (engine.threat_heading_terms; the compiled kernel reads them, this reference
+    THREAT_TURN_MEMORY (engine.traffic_of; the compiled kernel reads them, this reference
     computes the same values itself): the threat is predicted along its present turn (else straight)."""
     t_mid, t_end, T, (mid_x, mid_y), (end_x, end_y), mean_speed, psi_end = own
     o = owner_row
