@@ -578,7 +578,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\ntotal benchmark time {elapsed:.1f} s")
 
     if args.json:
-        result = {"rows": rows, "naive_rows": naive_rows, "law_rows": law_rows, "ratio_100k_10k": ratio,
+        result = {"world": args.world, "rows": rows, "naive_rows": naive_rows, "law_rows": law_rows, "ratio_100k_10k": ratio,
                   "ratio_100k_10k_mean": ratio_mean, "ratio_100k_10k_cpu": ratio_cpu, "targets": targets,
                   "naive_agreement_max_position_diff": agreement, "kernel_rows": kernel_rows,
                   "thread_rows": thread_rows,
