@@ -45,7 +45,7 @@ import numpy as np
 
 from nav_core.generator import random_sector
 from nav_core.scenario import Scenario, dump_scenario
-from server.timing import server_duration_ms
+from server.timing import server_phases_ms
 
 REPO = Path(__file__).resolve().parent.parent
 HOST = "127.0.0.1"
@@ -67,6 +67,8 @@ class LoadResult:
     latencies_ms: dict[str, list[float]] = field(default_factory=lambda: {name: [] for name in ENDPOINTS})
     # the service's own share of each (its Server-Timing header): without the load generator's threads
     service_ms: dict[str, list[float]] = field(default_factory=lambda: {name: [] for name in ENDPOINTS})
+    # where the service's time went (its Server-Timing phases, e.g. a command's lock / apply / store)
+    phases_ms: dict[str, dict[str, list[float]]] = field(default_factory=lambda: {name: {} for name in ENDPOINTS})
     errors: dict[str, int] = field(default_factory=lambda: {name: 0 for name in ENDPOINTS})
     sent: int = 0
     wall_s: float = 0.0
@@ -168,9 +170,10 @@ def run_load(base: str, callsigns: list[str], rate: float, duration: float, seed
                 else:
                     response = client.patch(f"/api/aircraft/{callsign}", json={"priority": priority})
                 ok = response.status_code == 200
-                served_ms = server_duration_ms(response.headers.get("server-timing"))
+                phases = server_phases_ms(response.headers.get("server-timing"))
+                served_ms = phases.pop("app", None)
             except httpx.HTTPError:
-                ok, served_ms = False, None
+                ok, served_ms, phases = False, None, {}
             elapsed_ms = 1e3 * (time.perf_counter() - sent)
             with lock:
                 result.sent += 1
@@ -178,6 +181,8 @@ def run_load(base: str, callsigns: list[str], rate: float, duration: float, seed
                     result.latencies_ms[endpoint].append(elapsed_ms)
                     if served_ms is not None:
                         result.service_ms[endpoint].append(served_ms)
+                    for phase, ms in phases.items():
+                        result.phases_ms[endpoint].setdefault(phase, []).append(ms)
                 else:
                     result.errors[endpoint] += 1
 
@@ -269,7 +274,11 @@ def bench_size(n: int, rate: float, duration: float, workdir: Path, paused: bool
                            "p50_ms": float(np.percentile(values, 50)), "p99_ms": float(np.percentile(values, 99)),
                            "max_ms": float(np.max(values)),
                            "service_p50_ms": float(np.percentile(served, 50)),
-                           "service_p99_ms": float(np.percentile(served, 99))}
+                           "service_p99_ms": float(np.percentile(served, 99)),
+                           "phases": {phase: {"p50_ms": float(np.percentile(values_ms, 50)),
+                                              "p99_ms": float(np.percentile(values_ms, 99)),
+                                              "max_ms": float(np.max(values_ms))}
+                                      for phase, values_ms in load.phases_ms[name].items()}}
     return {
         "aircraft": n, "paused": paused, "step_process": step_process, "rate_target": rate,
         "rate_achieved": load.sent / max(load.wall_s, 1e-9), "duration_s": duration, "endpoints": endpoints,
@@ -295,6 +304,17 @@ def print_table(results: list[dict[str, Any]]) -> None:
             print(f"{r['aircraft']:>8}  {name:<26} {e['count']:>5} {e['errors']:>4} {e['p50_ms']:>8.2f} "
                   f"{e['p99_ms']:>8.2f} {e['max_ms']:>8.2f} {e.get('service_p50_ms', math.nan):>8.2f} "
                   f"{e.get('service_p99_ms', math.nan):>8.2f}  {target}{verdict}")
+    phased = [(r["aircraft"], name, e["phases"]) for r in results for name, e in r["endpoints"].items()
+              if e.get("phases")]
+    if phased:
+        print()
+        print("(where the service's time went, from its Server-Timing phases: lock = waiting for the\n"
+              " simulation, apply = applying and publishing, store = its audit row being committed)")
+        print(f"{'aircraft':>8}  {'endpoint':<26} {'phase':<6} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8}")
+        for n, name, phases in phased:
+            for phase, figures in phases.items():
+                print(f"{n:>8}  {name:<26} {phase:<6} {figures['p50_ms']:>8.2f} {figures['p99_ms']:>8.2f} "
+                      f"{figures['max_ms']:>8.2f}")
     print()
     print(f"{'aircraft':>8}  {'req/s':>6} {'sim s':>7} {'wall s':>7} {'RTF':>6} {'svc RTF':>7} {'step ms':>8} "
           f"{'us/agent':>9} {'snap ms':>8} {'lagging':>7}  target")

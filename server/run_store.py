@@ -5,7 +5,18 @@ check that refuses a damaged file.  A run is the scenario as loaded, its events 
 service-wide ``seq``, which keeps increasing across restarts: :meth:`RunStore.max_event_seq`), its
 operator commands (the audit trail: who changed what, from where, with what result), periodic
 checkpoints of the world (:mod:`server.checkpoint_codec` bytes) and trajectory samples.  Uploaded
-scenarios live here too.  :class:`RunRecorder` holds the recording cadence (a sample every 1 s of sim
+scenarios live here too.
+
+Two files.  The records (runs, events, the audit trail, scenarios) are in ``runs.sqlite``; the bulk
+data (samples and checkpoints: at 10k aircraft a sample is ~0.2 MB a second and a checkpoint ~1.3 MB,
+at 100k ten times that) in ``runs-bulk.sqlite`` beside it, each file with its own writer connection
+and thread.  SQLite lets one transaction at a time write a file, so in one file an operator's command
+waited for its audit row behind whatever blob was being committed, and behind the write-ahead log
+being copied back into the file when that blob filled it (p99 50 ms at 10k aircraft); in two files the
+records are committed while a blob is.  Readers attach the bulk file, so every query sees the tables
+of both.  A store of schema 1 (one file) is read as it is and moved to two files when a writer opens
+it (the bulk tables copied, then dropped from the first file: a crash in between leaves a store that
+reopens and finishes the move).  :class:`RunRecorder` holds the recording cadence (a sample every 1 s of sim
 time, a checkpoint every 10 s) for the service's runner.
 
 Why the standard library's ``sqlite3`` and no ORM: six tables, a handful of fixed statements and one
@@ -18,26 +29,23 @@ that dies (``kill -9``, a crash) loses nothing that was committed, because the f
 operating system's page cache and SQLite replays the log on the next open.  A power loss or a kernel
 crash may lose the last transactions committed since the previous fsync (never corrupts the file);
 ``synchronous=FULL`` would close that window at the cost of an fsync per commit.  Every batch of
-writes is one transaction: it lands completely or not at all (a batch of nothing but appended
-records and bulk writes is two: the records, then the samples and checkpoints; see Threads).
+writes of a file is one transaction: it lands completely or not at all.
 
 One process writes a store at a time: an exclusive lock on ``<file>.lock`` is held while it is open
 (the ids of runs and commands are allocated in that process); the OS releases it if the process dies.
 
-Threads.  One writer connection, owned by a background thread fed by a bounded queue: the ``add_*``
-calls only enqueue (they block when the queue is full, slowing the producer instead of growing
-memory), and the thread commits whatever has queued up as one transaction.  Encoding of sample
-columns (zlib) runs on that thread, outside the transaction; a checkpoint's encoder (pickle and zlib
-of the whole world: ~100 ms at 10k aircraft) runs on a second thread, which queues the encoded
-checkpoint for the writer, so a commit never waits behind a checkpoint being encoded; of the
-checkpoints of one run waiting for it, only the newest is encoded (a run resumes from its newest).
-:meth:`RunStore.flush` waits until everything submitted before it is committed, checkpoints
-included; ``flush(records_only=True)`` (an operator's command being acknowledged) only for the
-records, events and audit rows: the writer commits those of a batch first and releases such a flush
-before it prepares and commits the batch's samples and checkpoints (at 10k aircraft a sample's
-encoding and a checkpoint's commit held the acknowledgement up to ~50 ms), and a checkpoint still
-being encoded lands after it too.  Reads open their own read-only connections: WAL lets them run
-concurrently with the writer and see only committed transactions.
+Threads.  Each file has one writer connection, owned by a background thread fed by a bounded
+queue: the ``add_*`` calls only enqueue (they block when a queue is full, slowing the producer
+instead of growing memory), and the thread commits whatever has queued up as one transaction.
+Encoding of sample columns (zlib) runs on the bulk writer, outside the transaction; a checkpoint's
+encoder (pickle and zlib of the whole world: ~100 ms at 10k aircraft) runs on a third thread, which
+queues the encoded checkpoint for the bulk writer; of the checkpoints of one run waiting for it,
+only the newest is encoded (a run resumes from its newest).  A committed bulk write hands the run's
+progress (``last_t``, ``last_step``) to the records writer.  :meth:`RunStore.flush` waits until
+everything submitted before it is committed, in both files, checkpoints included;
+``flush(records_only=True)`` (an operator's command being acknowledged) only for the records, events
+and audit rows.  Reads open their own read-only connections: WAL lets them run concurrently with the
+writers and see only committed transactions.
 
 Samples are stored one row per sample time with each column (callsign, x, y, heading, speed,
 priority, mode, status) a zlib-compressed little-endian numpy buffer: one INSERT per sample, not
@@ -50,6 +58,7 @@ is refused with :class:`StoreCorruptError` at open: it is never read as a smalle
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import queue
@@ -75,11 +84,16 @@ from nav_core.state import in_world
 
 from .checkpoint_codec import capture_state, encode_state
 
-SCHEMA_VERSION = 1
+logger = logging.getLogger(__name__)
+
+SCHEMA_VERSION = 2             # 1: one file (its bulk tables are moved out when a writer opens it)
+READABLE_SCHEMAS = (1, 2)
 CHECKPOINTS_KEPT = 5           # newest checkpoints kept per run
 QUEUE_LIMIT = 10_000           # writes waiting for the writer thread; add_* blocks beyond
 ENCODE_QUEUE_LIMIT = 8          # checkpoints waiting to be encoded at most (the producer blocks beyond)
 BATCH_LIMIT = 2_000            # writes per transaction at most
+WAL_CHECKPOINT_BYTES = 4 << 20  # a file's write-ahead log is copied back into it beyond this (SQLite's default)
+WAL_CHECK_INTERVAL = 0.5       # s between looks at the logs' sizes
 SAMPLE_COMPRESSION = 1         # zlib level of sample columns
 TIME_TOLERANCE = 1e-9         # relative slack of the sample time range bounds
 EVENT_CORE_FIELDS = ("seq", "type", "t", "step")
@@ -103,6 +117,13 @@ CREATE TABLE IF NOT EXISTS commands (
     t REAL, step INTEGER, name TEXT NOT NULL, source TEXT NOT NULL, client TEXT, params TEXT NOT NULL,
     ok INTEGER NOT NULL, message TEXT);
 CREATE INDEX IF NOT EXISTS commands_by_run ON commands (run_id, id);
+CREATE TABLE IF NOT EXISTS scenarios (
+    name TEXT PRIMARY KEY, source TEXT NOT NULL, scenario TEXT NOT NULL, created REAL NOT NULL,
+    updated REAL NOT NULL);
+"""
+_BULK_TABLES = ("checkpoints", "samples")
+_BULK_SCHEMA = """
+CREATE TABLE IF NOT EXISTS bulk_meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS checkpoints (
     id INTEGER PRIMARY KEY, run_id INTEGER NOT NULL, t REAL NOT NULL, step INTEGER NOT NULL,
     blob BLOB NOT NULL);
@@ -112,13 +133,11 @@ CREATE TABLE IF NOT EXISTS samples (
     n INTEGER NOT NULL, callsign BLOB NOT NULL, x BLOB NOT NULL, y BLOB NOT NULL, heading BLOB NOT NULL,
     speed BLOB NOT NULL, priority BLOB NOT NULL, mode BLOB NOT NULL, status BLOB NOT NULL);
 CREATE INDEX IF NOT EXISTS samples_by_run_time ON samples (run_id, t, id);
-CREATE TABLE IF NOT EXISTS scenarios (
-    name TEXT PRIMARY KEY, source TEXT NOT NULL, scenario TEXT NOT NULL, created REAL NOT NULL,
-    updated REAL NOT NULL);
 """
 
 
 DATABASE_NAME = "runs.sqlite"
+BULK_SUFFIX = "-bulk"          # runs.sqlite -> runs-bulk.sqlite: the samples and checkpoints
 
 
 def default_data_dir() -> Path:
@@ -131,6 +150,12 @@ def default_data_dir() -> Path:
 def store_path(data_dir: str | os.PathLike[str] | None = None) -> Path:
     """The run store file inside ``data_dir`` (default: :func:`default_data_dir`)."""
     return Path(data_dir if data_dir is not None else default_data_dir()) / DATABASE_NAME
+
+
+def bulk_path(path: str | os.PathLike[str]) -> Path:
+    """The file beside the run store ``path`` that holds its samples and checkpoints."""
+    path = Path(path)
+    return path.with_name(path.stem + BULK_SUFFIX + path.suffix)
 
 
 class StoreError(RuntimeError):
@@ -193,29 +218,38 @@ class ScenarioRecord:
     updated: float
 
 
-ORDERED, RECORD, BULK = "ordered", "record", "bulk"     # the kinds of write (see _Write)
-
-
 @dataclass
 class _Write:
     """One queued write: ``prepare`` (run on the writer thread, outside the transaction) returns the
-    statements; ``progress`` (run_id, t, step) advances the run's last t/step.  ``kind`` lets the
-    writer commit a batch's appended records (events, audit rows: ``RECORD``) ahead of its bulk
-    writes (samples, checkpoints: ``BULK``); any other write keeps the batch in order."""
+    statements; ``progress`` (run_id, t, step) advances the run's last t/step."""
 
     prepare: Callable[[], list[tuple[str, list[tuple[Any, ...]]]]]
     progress: tuple[int, float, int] | None = None
-    kind: str = ORDERED
 
 
 @dataclass
 class _Flush:
     done: threading.Event
     error: StoreError | None = None
-    records_only: bool = False      # released once the records before it are committed
 
 
 _STOP = object()
+
+
+class _Writer:
+    """One file's writer: its connection, its bounded queue and the thread that commits from it."""
+
+    def __init__(self, db: sqlite3.Connection, name: str):
+        self.db = db
+        self.name = name
+        self.queue: queue.Queue[Any] = queue.Queue(QUEUE_LIMIT)
+        self.pending_error: StoreError | None = None    # a failed write, told to the next flush
+        self.thread: threading.Thread | None = None
+
+    def release(self, markers: list[_Flush]) -> None:
+        for marker in markers:
+            marker.error, self.pending_error = self.pending_error, None
+            marker.done.set()
 
 
 def _json(value: Any) -> str:
@@ -270,22 +304,64 @@ def check_database_file(path: Path) -> None:
                                 f"{pages} pages of {page_size}): refusing to open it")
 
 
-def check_store_contents(db: sqlite3.Connection, path: Path, created: bool) -> None:
-    """StoreCorruptError unless the open database passes ``PRAGMA quick_check`` and is a run store of
-    this schema version (``created``: the writer may be about to create the tables of a new file)."""
-    problems = [row[0] for row in db.execute("PRAGMA quick_check")]
+def _quick_check(db: sqlite3.Connection, schema: str, path: Path) -> None:
+    problems = [row[0] for row in db.execute(f"PRAGMA {schema}.quick_check")]
     if problems != ["ok"]:
         raise StoreCorruptError(f"run store {path.name} fails its integrity check ({'; '.join(problems[:3])}): "
                                 "refusing to open it")
-    tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+
+
+def _tables(db: sqlite3.Connection, schema: str) -> set[str]:
+    return {row[0] for row in db.execute(f"SELECT name FROM {schema}.sqlite_master WHERE type = 'table'")}
+
+
+def check_store_contents(db: sqlite3.Connection, path: Path, created: bool) -> int | None:
+    """The schema version of the open run store (``main``), or None for a new empty file;
+    StoreCorruptError unless it passes ``PRAGMA quick_check`` and is a run store this version reads
+    (``created``: the writer may be about to create the tables of a new file)."""
+    _quick_check(db, "main", path)
+    tables = _tables(db, "main")
+    if not tables and created:
+        return None
+    version = db.execute("SELECT value FROM main.meta WHERE key = 'schema_version'").fetchone() \
+        if "meta" in tables else None
+    if not {"runs", "events"} <= tables or version is None:
+        raise StoreCorruptError(f"{path.name} is an SQLite file but not a run store (no runs table)")
+    if int(version[0]) not in READABLE_SCHEMAS:
+        raise StoreError(f"run store {path.name} has schema {version[0]}, this version reads "
+                         f"{', '.join(map(str, READABLE_SCHEMAS))}")
+    if int(version[0]) == 1 and not set(_BULK_TABLES) <= tables:
+        raise StoreCorruptError(f"{path.name} is an SQLite file but not a run store (no samples table)")
+    return int(version[0])
+
+
+def check_bulk_contents(db: sqlite3.Connection, schema: str, path: Path, created: bool) -> None:
+    """StoreCorruptError unless the store's bulk file (attached or opened as ``schema``) passes
+    ``PRAGMA quick_check`` and holds the samples and checkpoints tables (``created``: or is new)."""
+    _quick_check(db, schema, path)
+    tables = _tables(db, schema)
     if not tables and created:
         return
-    version = db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone() if "meta" in tables \
-        else None
-    if not {"runs", "samples", "events"} <= tables or version is None:
-        raise StoreCorruptError(f"{path.name} is an SQLite file but not a run store (no runs table)")
-    if int(version[0]) != SCHEMA_VERSION:
-        raise StoreError(f"run store {path.name} has schema {version[0]}, this version reads {SCHEMA_VERSION}")
+    if not {"bulk_meta", *_BULK_TABLES} <= tables:
+        raise StoreCorruptError(f"{path.name} is an SQLite file but not a run store's samples and checkpoints")
+
+
+def _missing_bulk(path: Path) -> StoreCorruptError:
+    return StoreCorruptError(f"run store {path.name}: its samples and checkpoints file {bulk_path(path).name} "
+                             "is missing: refusing to open it")
+
+
+def _connect(path: Path) -> sqlite3.Connection:
+    """A writer connection to ``path`` (transactions are explicit)."""
+    return sqlite3.connect(path, isolation_level=None, check_same_thread=False, timeout=30)
+
+
+def _use_wal(db: sqlite3.Connection, path: Path) -> None:
+    """WAL mode with ``synchronous=NORMAL`` (see Durability), or StoreError."""
+    mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+    if mode != "wal":
+        raise StoreError(f"run store {path.name}: the file system does not allow WAL (got {mode})")
+    db.execute("PRAGMA synchronous=NORMAL")
 
 
 def _lock(path: Path) -> IO[bytes]:
@@ -323,9 +399,18 @@ class RunReader:
             raise FileNotFoundError(f"no run store {self.path.name} in {self.path.parent}")
         check_database_file(self.path)
         self._read_uri = self.path.resolve().as_uri() + "?mode=ro"
+        self._bulk_uri: str | None = None       # schema 1: the bulk tables are in the first file
+        bulk = bulk_path(self.path)
         try:
             with self._reading() as db:
-                check_store_contents(db, self.path, created=False)
+                version = check_store_contents(db, self.path, created=False)
+            if version is not None and version >= 2:
+                if not bulk.is_file():
+                    raise _missing_bulk(self.path)
+                check_database_file(bulk)
+                self._bulk_uri = bulk.resolve().as_uri() + "?mode=ro"
+                with self._reading() as db:
+                    check_bulk_contents(db, "bulk", bulk, created=False)
         except sqlite3.DatabaseError as error:
             raise StoreCorruptError(f"run store {self.path.name} cannot be read ({error}): refusing to open it") \
                 from None
@@ -342,9 +427,12 @@ class RunReader:
     # ------------------------------------------------------------------ reading
     @contextmanager
     def _reading(self) -> Iterator[sqlite3.Connection]:
-        """A read-only connection in one read transaction (a consistent snapshot)."""
+        """A read-only connection with the bulk file attached, in one read transaction (a consistent
+        snapshot of each file; a table's name needs no file: the first file is searched first)."""
         db = sqlite3.connect(self._read_uri, uri=True, isolation_level=None, timeout=30, check_same_thread=False)
         try:
+            if self._bulk_uri is not None:
+                db.execute("ATTACH DATABASE ? AS bulk", (self._bulk_uri,))
             db.execute("BEGIN")
             yield db
         finally:
@@ -501,12 +589,14 @@ class RunStore(RunReader):
             self._lock_file.close()
             raise
         self._read_uri = self.path.resolve().as_uri() + "?mode=ro"
+        self._bulk_uri = self.bulk_path.resolve().as_uri() + "?mode=ro"
         self._ids = threading.Lock()
-        self._queue: queue.Queue[Any] = queue.Queue(QUEUE_LIMIT)
-        self._pending_error: StoreError | None = None
         self._closed = False
-        self._writer = threading.Thread(target=self._write_loop, name="run-store-writer", daemon=True)
-        self._writer.start()
+        self._records, self._bulk = _Writer(self._db, "records"), _Writer(self._bulk_db, "bulk")
+        for writer, then in ((self._records, None), (self._bulk, self._records)):
+            writer.thread = threading.Thread(target=self._write_loop, args=(writer, then),
+                                             name=f"run-store-{writer.name}-writer", daemon=True)
+            writer.thread.start()
         self._encodes: queue.Queue[Any] = queue.Queue(maxsize=ENCODE_QUEUE_LIMIT)
         self.checkpoints_coalesced = 0   # checkpoints not encoded: a newer one of the run was waiting
         self._encoding = 0               # checkpoints handed to the encoder and not yet encoded or skipped
@@ -514,36 +604,81 @@ class RunStore(RunReader):
         self._encoding_lock = threading.Lock()
         self._encoder = threading.Thread(target=self._encode_loop, name="run-store-encoder", daemon=True)
         self._encoder.start()
+        self._stopping = threading.Event()
+        self._checkpointer = threading.Thread(target=self._checkpoint_loop, name="run-store-wal-checkpointer",
+                                              daemon=True)
+        self._checkpointer.start()
 
     def _open(self) -> None:
-        """Check the file, open the writer connection (WAL), create or check the schema."""
+        """Check both files, open their writer connections (WAL), create or check the schema, and
+        move a schema-1 store's bulk tables to the bulk file."""
+        self.bulk_path = bulk_path(self.path)
         check_database_file(self.path)
-        self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False, timeout=30)
+        check_database_file(self.bulk_path)
+        self._db = _connect(self.path)
+        self._bulk_db: sqlite3.Connection | None = None
         try:
-            check_store_contents(self._db, self.path, created=True)
-        except sqlite3.DatabaseError as error:
-            self._db.close()
-            raise StoreCorruptError(f"run store {self.path.name} cannot be read ({error}): refusing to open it") \
-                from None
-        except StoreError:
-            self._db.close()
+            try:
+                version = check_store_contents(self._db, self.path, created=True)
+            except sqlite3.DatabaseError as error:
+                raise StoreCorruptError(f"run store {self.path.name} cannot be read ({error}): refusing to open it") \
+                    from None
+            if version is not None and version >= 2 and not self.bulk_path.exists():
+                raise _missing_bulk(self.path)
+            self._bulk_db = _connect(self.bulk_path)
+            try:
+                check_bulk_contents(self._bulk_db, "main", self.bulk_path, created=True)
+            except sqlite3.DatabaseError as error:
+                raise StoreCorruptError(f"run store {self.bulk_path.name} cannot be read ({error}): refusing to "
+                                        "open it") from None
+            for db, path in ((self._db, self.path), (self._bulk_db, self.bulk_path)):
+                _use_wal(db, path)
+                db.execute("PRAGMA wal_autocheckpoint=0")     # the checkpointer thread does it
+        except BaseException:
+            for db in (self._db, self._bulk_db):
+                if db is not None:
+                    db.close()
             raise
-        mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
-        if mode != "wal":
-            self._db.close()
-            raise StoreError(f"run store {self.path.name}: the file system does not allow WAL (got {mode})")
-        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._bulk_db.executescript(_BULK_SCHEMA)
+        self._bulk_db.execute("INSERT OR IGNORE INTO bulk_meta (key, value) VALUES ('schema_version', ?)",
+                              (str(SCHEMA_VERSION),))
         self._db.executescript(_SCHEMA)
-        if self._db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone() is None:
+        if version is None:
             self._db.execute("INSERT INTO meta (key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+        elif version == 1:
+            self._move_bulk_tables()
         self._next_run_id = 1 + self._db.execute("SELECT COALESCE(MAX(id), 0) FROM runs").fetchone()[0]
         self._next_command_id = 1 + self._db.execute("SELECT COALESCE(MAX(id), 0) FROM commands").fetchone()[0]
 
+    def _move_bulk_tables(self) -> None:
+        """Schema 1 -> 2: copy the samples and checkpoints to the bulk file (one transaction there),
+        then drop them here and say schema 2 (one transaction here).  Interrupted after the first,
+        the next open copies again (the same ids replace the same rows) and finishes."""
+        db = self._db
+        db.execute("ATTACH DATABASE ? AS bulk", (str(self.bulk_path),))
+        try:
+            db.execute("BEGIN IMMEDIATE")
+            for table in _BULK_TABLES:
+                db.execute(f"INSERT OR REPLACE INTO bulk.{table} SELECT * FROM main.{table}")
+            db.execute("COMMIT")
+            db.execute("BEGIN IMMEDIATE")
+            for table in _BULK_TABLES:
+                db.execute(f"DROP TABLE main.{table}")
+            db.execute("UPDATE main.meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
+            db.execute("COMMIT")
+        except sqlite3.Error:
+            if db.in_transaction:
+                db.execute("ROLLBACK")
+            raise
+        finally:
+            db.execute("DETACH DATABASE bulk")
+
     # ------------------------------------------------------------------ writing
-    def _submit(self, write: _Write | _Flush) -> None:
+    def _submit(self, write: _Write, bulk: bool = False) -> None:
+        """Queue ``write`` for the records file's writer (``bulk``: the bulk file's)."""
         if self._closed:
             raise StoreError("the run store is closed")
-        self._queue.put(write)
+        (self._bulk if bulk else self._records).queue.put(write)
 
     def start_run(self, name: str, scenario: dict[str, Any], source: str) -> int:
         """A new live run of ``scenario`` (the scenario as loaded, JSON-able); its id."""
@@ -562,9 +697,10 @@ class RunStore(RunReader):
         """The run goes on from its checkpoint at sim time ``t``: live again, and the samples after
         ``t`` are dropped (the resumed simulation records them afresh).  Events and commands stay."""
         self._submit(_Write(lambda: [
-            ("UPDATE runs SET status = 'live', finished = NULL, last_t = ? WHERE id = ?", [(t, run_id)]),
+            ("UPDATE runs SET status = 'live', finished = NULL, last_t = ? WHERE id = ?", [(t, run_id)])]))
+        self._submit(_Write(lambda: [
             ("DELETE FROM samples WHERE run_id = ? AND t > ?", [(run_id, t)]),
-            ("DELETE FROM checkpoints WHERE run_id = ? AND t > ?", [(run_id, t)])]))
+            ("DELETE FROM checkpoints WHERE run_id = ? AND t > ?", [(run_id, t)])]), bulk=True)
 
     def add_events(self, run_id: int, events: list[dict[str, Any]]) -> None:
         """Events with their ``seq`` (unique across runs; a seq already stored is ignored, so a
@@ -581,7 +717,7 @@ class RunStore(RunReader):
 
         progress = None if last.get("t") is None or last.get("step") is None else \
             (run_id, float(last["t"]), int(last["step"]))
-        self._submit(_Write(prepare, progress, kind=RECORD))
+        self._submit(_Write(prepare, progress))
 
     def add_command(self, run_id: int, *, seq_hint: int | None, t: float | None, step: int | None, name: str,
                     source: str, client: str | None, params: dict[str, Any], ok: bool,
@@ -595,7 +731,7 @@ class RunStore(RunReader):
                int(record.ok), message)
         self._submit(_Write(lambda: [("INSERT INTO commands (id, run_id, seq_hint, wall_time, t, step, name, source, "
                                       "client, params, ok, message) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                                      [row])], kind=RECORD))
+                                      [row])]))
         return record
 
     def add_checkpoint(self, run_id: int, t: float, step: int, blob: bytes | Callable[[], bytes]) -> None:
@@ -608,7 +744,7 @@ class RunStore(RunReader):
                 self._encoding += 1
             self._encodes.put((run_id, t, step, blob))
             return
-        self._submit(self._checkpoint_write(run_id, t, step, blob))
+        self._submit(self._checkpoint_write(run_id, t, step, blob), bulk=True)
 
     @property
     def encoding(self) -> bool:
@@ -623,11 +759,11 @@ class RunStore(RunReader):
                      "(SELECT id FROM checkpoints WHERE run_id = ? ORDER BY id DESC LIMIT ?)",
                      [(run_id, run_id, CHECKPOINTS_KEPT)])]
 
-        return _Write(prepare, (run_id, float(t), int(step)), kind=BULK)
+        return _Write(prepare, (run_id, float(t), int(step)))
 
     def _encode_loop(self) -> None:
         """The checkpoint encoder: encodes in order and hands each result (and each flush marker, so
-        a full flush waits for the checkpoints before it) to the writer.
+        a full flush waits for the checkpoints before it) to the bulk writer.
 
         It takes everything waiting at once, and a checkpoint with a newer one of the same run
         behind it (before the next flush marker) is not encoded: the newer one holds every change
@@ -643,7 +779,7 @@ class RunStore(RunReader):
                     break
             for position, item in enumerate(batch):
                 if item is _STOP or isinstance(item, _Flush):
-                    self._queue.put(item)
+                    self._bulk.queue.put(item)
                     if item is _STOP:
                         return
                     continue
@@ -655,9 +791,9 @@ class RunStore(RunReader):
                     started = time.perf_counter()
                     data = encode()
                     self.last_encode_seconds = time.perf_counter() - started
-                    self._queue.put(self._checkpoint_write(run_id, t, step, data))
+                    self._bulk.queue.put(self._checkpoint_write(run_id, t, step, data))
                 except Exception as error:      # a failing encoder: that checkpoint only
-                    self._pending_error = StoreError(f"a checkpoint was dropped: {error!r}")
+                    self._bulk.pending_error = StoreError(f"a checkpoint was dropped: {error!r}")
                 finally:
                     with self._encoding_lock:
                         self._encoding -= 1
@@ -682,7 +818,7 @@ class RunStore(RunReader):
                      f"VALUES ({', '.join('?' * (4 + len(SAMPLE_FIELDS)))})",
                      [(run_id, float(t), int(step), n, callsigns, *packed)])]
 
-        self._submit(_Write(prepare, (run_id, float(t), int(step)), kind=BULK))
+        self._submit(_Write(prepare, (run_id, float(t), int(step))), bulk=True)
 
     def put_scenario(self, name: str, scenario: dict[str, Any], source: str) -> None:
         """Store (or replace) a scenario by name; returns once it is committed."""
@@ -695,27 +831,39 @@ class RunStore(RunReader):
         self.flush()
 
     def flush(self, timeout: float | None = 30.0, records_only: bool = False) -> None:
-        """Block until everything submitted before this call is committed (``records_only``: but the
-        checkpoints still being encoded).  Raises StoreError if a write failed since the last flush,
-        TimeoutError if the writer did not get there in time."""
-        marker = _Flush(threading.Event(), records_only=records_only)
+        """Block until everything submitted before this call is committed (``records_only``: only
+        the records, events and audit rows, not the samples and checkpoints).  Raises StoreError if a
+        write failed since the last flush, TimeoutError if the writers did not get there in time."""
         if self._closed:
             raise StoreError("the run store is closed")
-        (self._queue if records_only else self._encodes).put(marker)
-        if not marker.done.wait(timeout):
-            raise TimeoutError(f"run store writes not committed within {timeout} s")
-        if marker.error is not None:
-            raise marker.error
+        deadline = None if timeout is None else time.monotonic() + timeout
+        error: StoreError | None = None
+        # through the encoder (the checkpoints before it), then the bulk writer, which hands the runs'
+        # progress to the records writer before it releases the marker; then the records writer
+        for queue_ in ((self._encodes,) if not records_only else ()) + (self._records.queue,):
+            marker = _Flush(threading.Event())
+            queue_.put(marker)
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not marker.done.wait(left):
+                raise TimeoutError(f"run store writes not committed within {timeout} s")
+            error = error or marker.error
+        if error is not None:
+            raise error
 
     def close(self, timeout: float | None = 60.0) -> None:
-        """Commit what is queued, stop the writer, close the file (idempotent)."""
+        """Commit what is queued, stop the writers, close the files (idempotent)."""
         if self._closed:
             return
         self._closed = True
-        self._encodes.put(_STOP)            # the encoder passes it on to the writer when it is done
+        self._encodes.put(_STOP)    # the encoder passes it to the bulk writer, that to the records writer
         self._encoder.join(timeout)
-        self._writer.join(timeout)
-        if not self._writer.is_alive():
+        for writer in (self._bulk, self._records):
+            assert writer.thread is not None
+            writer.thread.join(timeout)
+        self._stopping.set()
+        self._checkpointer.join(timeout)
+        if not any(writer.thread is not None and writer.thread.is_alive() for writer in (self._bulk, self._records)):
+            self._bulk_db.close()
             self._db.close()
             self._lock_file.close()
 
@@ -725,93 +873,88 @@ class RunStore(RunReader):
     def __exit__(self, *_: Any) -> None:
         self.close()
 
-    def _write_loop(self) -> None:
+    def _checkpoint_loop(self) -> None:
+        """Copy each file's write-ahead log back into it once the log holds WAL_CHECKPOINT_BYTES, on
+        this thread's own connections (a passive checkpoint runs alongside the writers).  SQLite's
+        automatic checkpoint ran on the committing writer: the records commit that crossed the
+        threshold paid for copying the log and an fsync (up to 60 ms at 10k aircraft)."""
+        files = [(path, Path(str(path) + "-wal")) for path in (self.path, self.bulk_path)]
+        connections = {path: sqlite3.connect(path, isolation_level=None, check_same_thread=False, timeout=30)
+                       for path, _ in files}
+        try:
+            while not self._stopping.wait(WAL_CHECK_INTERVAL):
+                for path, wal in files:
+                    try:
+                        if wal.exists() and wal.stat().st_size >= WAL_CHECKPOINT_BYTES:
+                            connections[path].execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
+                    except (OSError, sqlite3.Error) as error:      # busy, or the file went: next time
+                        logger.debug("run store: WAL checkpoint of %s skipped: %s", path.name, error)
+        finally:
+            for db in connections.values():
+                db.close()
+
+    def _write_loop(self, writer: _Writer, then: _Writer | None) -> None:
+        """``writer``'s thread: commit what has queued up (up to a flush marker) as one transaction,
+        release the markers; ``then``: the writer the committed runs' progress and the stop go to."""
         stop = False
-        carry: list[Any] = []         # taken off the queue between two bulk writes, not handled yet
         while not stop:
-            items, carry = carry or [self._queue.get()], []
-            while len(items) < BATCH_LIMIT and not isinstance(items[-1], _Flush):   # a flush waits for no later write
-                try:
-                    items.append(self._queue.get_nowait())
+            items = [writer.queue.get()]
+            while len(items) < BATCH_LIMIT and not isinstance(items[-1], _Flush) and items[-1] is not _STOP:
+                try:                            # a flush waits for no later write
+                    items.append(writer.queue.get_nowait())
                 except queue.Empty:
                     break
-            stop = any(item is _STOP for item in items)
-            writes = [item for item in items if isinstance(item, _Write)]
-            markers = [item for item in items if isinstance(item, _Flush)]
-            if all(write.kind in (RECORD, BULK) for write in writes):
-                # an acknowledged command waits for its audit row, not for the second's trajectory
-                # sample or a checkpoint queued ahead of it (megabytes at 10k aircraft): commit the
-                # appended records first and release a records-only flush before the bulk writes
-                self._commit_writes([write for write in writes if write.kind == RECORD])
-                self._release([marker for marker in markers if marker.records_only])
-                bulk = [write for write in writes if write.kind == BULK]
-                for position, write in enumerate(bulk):
-                    # one transaction per blob, and the records that came in meanwhile between two
-                    # (at 100k aircraft a checkpoint is 13 MB, a sample 1.5 MB)
-                    self._commit_writes([write])
-                    if position + 1 < len(bulk) and not carry:
-                        carry = self._records_meanwhile()
-                self._release([marker for marker in markers if not marker.records_only])
-            else:
-                self._commit_writes(writes)
-                self._release(markers)
+            stop = items[-1] is _STOP
+            progress = self._commit_writes(writer, [item for item in items if isinstance(item, _Write)],
+                                           with_progress=then is None)
+            if then is not None:
+                for run_id, (t, step) in progress.items():
+                    then.queue.put(_Write(lambda: [], (run_id, t, step)))
+            writer.release([item for item in items if isinstance(item, _Flush)])
+        if then is not None:
+            then.queue.put(_STOP)
 
-    def _records_meanwhile(self) -> list[Any]:
-        """Commit the records (and release the records-only flushes) queued since the batch began, up
-        to the first other item, which is returned (with nothing after it taken) for the next batch."""
-        taken: list[Any] = []
-        rest: list[Any] = []
-        while True:
-            try:
-                item = self._queue.get_nowait()
-            except queue.Empty:
-                break
-            if (isinstance(item, _Write) and item.kind == RECORD) or (isinstance(item, _Flush) and item.records_only):
-                taken.append(item)
-            else:
-                rest.append(item)
-                break
-        self._commit_writes([item for item in taken if isinstance(item, _Write)])
-        self._release([item for item in taken if isinstance(item, _Flush)])
-        return rest
-
-    def _commit_writes(self, writes: list[_Write]) -> None:
+    def _commit_writes(self, writer: _Writer, writes: list[_Write],
+                       with_progress: bool) -> dict[int, tuple[float, int]]:
         """Prepare ``writes`` (a failing one is dropped and reported at the next flush) and commit
-        them in one transaction."""
+        them in one transaction, with the runs' progress if ``with_progress`` (the records file).
+        Returns the progress the committed writes made (nothing if the transaction failed)."""
         statements: list[tuple[str, list[tuple[Any, ...]]]] = []
         progress: dict[int, tuple[float, int]] = {}
         for write in writes:
             try:
                 statements.extend(write.prepare())
             except Exception as error:   # a bad value or a failing encoder: that write only
-                self._pending_error = StoreError(f"a run store write was dropped: {error!r}")
+                writer.pending_error = StoreError(f"a run store write was dropped: {error!r}")
                 continue
             if write.progress is not None:
                 run_id, t, step = write.progress
                 if run_id not in progress or t >= progress[run_id][0]:
                     progress[run_id] = (t, step)
-        if statements:
-            self._commit(statements, progress)
+        if with_progress and progress:
+            statements.append(("UPDATE runs SET last_t = ?, last_step = ? WHERE id = ? AND "
+                               "(last_t IS NULL OR last_t <= ?)",
+                               [(t, step, run_id, t) for run_id, (t, step) in progress.items()]))
+        if not statements:
+            return progress
+        return progress if self._commit(writer, statements) else {}
 
-    def _release(self, markers: list[_Flush]) -> None:
-        for marker in markers:
-            marker.error, self._pending_error = self._pending_error, None
-            marker.done.set()
-
-    def _commit(self, statements: list[tuple[str, list[tuple[Any, ...]]]],
-                progress: dict[int, tuple[float, int]]) -> None:
-        db = self._db
+    @staticmethod
+    def _commit(writer: _Writer, statements: list[tuple[str, list[tuple[Any, ...]]]]) -> bool:
+        db = writer.db
         try:
             db.execute("BEGIN IMMEDIATE")
             for sql, rows in statements:
                 db.executemany(sql, rows)
-            db.executemany("UPDATE runs SET last_t = ?, last_step = ? WHERE id = ? AND (last_t IS NULL OR last_t <= ?)",
-                           [(t, step, run_id, t) for run_id, (t, step) in progress.items()])
             db.execute("COMMIT")
+            return True
         except sqlite3.Error as error:
             if db.in_transaction:
                 db.execute("ROLLBACK")
-            self._pending_error = StoreError(f"run store transaction of {len(statements)} writes failed: {error}")
+            writer.pending_error = StoreError(f"run store transaction of {len(statements)} writes failed "
+                                              f"({writer.name} file): {error}")
+            return False
+
 
 SAMPLE_INTERVAL = 1.0          # s of sim time between trajectory samples
 CHECKPOINT_INTERVAL = 10.0     # s of sim time between checkpoints

@@ -63,6 +63,7 @@ from .pacing import Pacer, RunnerStats, StepMeter  # noqa: F401
 from .run_store import RunRecorder, RunStore, StoreError
 from .snapshot import Snapshot, build_snapshot, patch_snapshot
 from .step_worker import StepWorker
+from .timing import add_phase
 
 logger = logging.getLogger("nfatc.service")
 
@@ -582,6 +583,7 @@ class SimulationService:
                 self._stepper is not None or (name == "step" and self._runner_alive and self._running))
             if queued:
                 self._queue.append(command)
+        asked = time.perf_counter()
         if queued:
             self._wake.set()
             if not command.started.wait(pickup_timeout):
@@ -590,6 +592,7 @@ class SimulationService:
                         self._queue.remove(command)
                         raise ServiceBusy(f"the simulation did not take the {name} command within "
                                           f"{pickup_timeout:g} s; nothing was changed")
+            started = time.perf_counter()
             if not command.done.wait(COMMAND_RUN_TIMEOUT):
                 raise ServiceBusy(f"the {name} command did not finish within {COMMAND_RUN_TIMEOUT:g} s")
         else:
@@ -597,12 +600,17 @@ class SimulationService:
                 raise ServiceBusy(f"the simulation is busy; the {name} command was not applied")
             try:
                 self._drain_locked()
+                started = time.perf_counter()
                 command.started.set()
                 self._apply_locked(command)
             finally:
                 self._lock.release()
-        if audit:
+        applied = time.perf_counter()
+        add_phase("lock", started - asked)          # Server-Timing: where a command's time went
+        add_phase("apply", applied - started)
+        if audit and self.store is not None:
             self._flush_store(records_only=True)    # an acknowledged command is on disk (its audit row)
+            add_phase("store", time.perf_counter() - applied)
         if command.error is not None:
             raise command.error
         return command.result, command.snapshot

@@ -7,12 +7,20 @@ app and adds ``Server-Timing: app;dur=<ms>`` (W3C Server Timing) to the response
 are sent, so every middleware, the route, its worker thread and the service's lock are inside it
 (a streamed body's later chunks are not).  It also sets the GIL switch interval the live service
 runs with (:func:`tune_interpreter`).
+
+Phases.  Code that serves a request may say where its time went with :func:`add_phase` (the service
+does for a command: ``lock`` waiting for the simulation, ``apply`` applying it and publishing the new
+snapshot, ``store`` waiting for its audit row to be committed); each phase is one more metric in the
+same header, e.g. ``app;dur=9.61, lock;dur=3.02, apply;dur=1.20, store;dur=5.10``.  The phases are
+gathered in a per-request dict held by a context variable, which the worker thread of a synchronous
+route shares (its context is a copy that refers to the same dict).
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from contextvars import ContextVar
 
 from starlette.types import Message, Receive, Scope, Send
 
@@ -25,6 +33,14 @@ from .asgi import HTTPMiddleware
 # with no measurable cost to the step (docs/benchmarks.md).
 SWITCH_INTERVAL_S = 0.0005
 TIMING_HEADER = b"server-timing"
+_phases: ContextVar[dict[str, float] | None] = ContextVar("server_timing_phases", default=None)
+
+
+def add_phase(name: str, seconds: float) -> None:
+    """Add ``seconds`` to the phase ``name`` of the request being served (nothing outside one)."""
+    phases = _phases.get()
+    if phases is not None:
+        phases[name] = phases.get(name, 0.0) + seconds
 
 
 def tune_interpreter(switch_interval: float = SWITCH_INTERVAL_S) -> None:
@@ -37,32 +53,41 @@ class ServerTiming(HTTPMiddleware):
 
     async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
         started = time.perf_counter()
+        phases: dict[str, float] = {}
+        token = _phases.set(phases)
 
         async def timed_send(message: Message) -> None:
             if message["type"] == "http.response.start":
                 elapsed_ms = 1e3 * (time.perf_counter() - started)
                 headers = [(name, value) for name, value in message.get("headers", [])
                            if name.lower() != TIMING_HEADER]
-                headers.append((TIMING_HEADER, f"app;dur={elapsed_ms:.2f}".encode("ascii")))
+                metrics = [f"app;dur={elapsed_ms:.2f}"]
+                metrics += [f"{name};dur={1e3 * seconds:.2f}" for name, seconds in phases.items()]
+                headers.append((TIMING_HEADER, ", ".join(metrics).encode("ascii")))
                 message = {**message, "headers": headers}
             await send(message)
 
-        await self.app(scope, receive, timed_send)
+        try:
+            await self.app(scope, receive, timed_send)
+        finally:
+            _phases.reset(token)
+
+
+def server_phases_ms(header: str | None) -> dict[str, float]:
+    """Every metric with a duration in a ``Server-Timing`` header value: name -> ms."""
+    found: dict[str, float] = {}
+    for metric in (header or "").split(","):
+        name, *parameters = (part.strip() for part in metric.split(";"))
+        for parameter in parameters:
+            key, _, value = parameter.partition("=")
+            if name and key.strip() == "dur":
+                try:
+                    found[name] = float(value.strip().strip('"'))
+                except ValueError:
+                    pass
+    return found
 
 
 def server_duration_ms(header: str | None) -> float | None:
     """The ``app`` duration (ms) of a ``Server-Timing`` header value, or None if it has none."""
-    if not header:
-        return None
-    for metric in header.split(","):
-        name, *parameters = (part.strip() for part in metric.split(";"))
-        if name != "app":
-            continue
-        for parameter in parameters:
-            key, _, value = parameter.partition("=")
-            if key.strip() == "dur":
-                try:
-                    return float(value.strip().strip('"'))
-                except ValueError:
-                    return None
-    return None
+    return server_phases_ms(header).get("app")

@@ -17,7 +17,7 @@ from fastapi.testclient import TestClient
 from nav_core.scenario import load_scenario
 from server.api import WEB_DIR, create_app, validation_problems
 from server.service import SimulationService
-from server.timing import server_duration_ms
+from server.timing import server_duration_ms, server_phases_ms
 
 JSON = {"content-type": "application/json"}
 
@@ -60,6 +60,25 @@ def test_every_response_says_how_long_the_service_took(client: TestClient) -> No
     assert server_duration_ms(None) is None and server_duration_ms("db;dur=3") is None
     assert server_duration_ms('db;dur=3, app;desc="x";dur="12.5"') == 12.5
     assert server_duration_ms("app;dur=abc") is None
+
+
+def test_a_command_says_where_its_time_went(tmp_path) -> None:
+    """A command's Server-Timing has its phases (waiting for the simulation, applying it, its audit
+    row's commit with a run store), each within the whole; a read has none."""
+    from nav_core.scenario import load_scenario
+    from server.run_store import RunStore
+    for store in (None, RunStore(tmp_path / "runs.sqlite")):
+        service = SimulationService(load_scenario("stream_crossing"), paused=True, store=store)
+        client = TestClient(create_app(service))
+        callsign = client.get("/api/aircraft").json()[0]["callsign"]
+        phases = server_phases_ms(client.patch(f"/api/aircraft/{callsign}", json={"priority": 2})
+                                  .headers["server-timing"])
+        expected = {"app", "lock", "apply"} | ({"store"} if store is not None else set())
+        assert set(phases) == expected, phases
+        assert all(0.0 <= phases[name] <= phases["app"] for name in expected - {"app"})
+        assert sum(phases[name] for name in expected - {"app"}) <= phases["app"] + 0.05   # rounding
+        assert set(server_phases_ms(client.get("/api/simulation").headers["server-timing"])) == {"app"}
+        service.close()
 
 
 def test_health_and_viewer_and_docs(client: TestClient) -> None:

@@ -28,7 +28,8 @@ from nav_core.scenario import build_simulation, load_scenario
 from nav_core.state import ARRAY_FIELDS
 from server.api import install_error_handlers
 from server.checkpoint_codec import (FORMAT_VERSION, MAGIC, CheckpointError, decode_simulation, encode_simulation)
-from server.run_store import BULK, CHECKPOINTS_KEPT, RunRecorder, RunStore, StoreCorruptError, StoreError, _Write
+from server.run_store import (CHECKPOINTS_KEPT, RunReader, RunRecorder, RunStore, StoreCorruptError, StoreError,
+                              _Write, bulk_path)
 from server.runs_api import runs_router
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -49,6 +50,12 @@ def step(sim: Simulation, count: int) -> None:
 
 def event(seq: int, kind: str = "arrival", t: float = 0.0, **fields: object) -> dict[str, object]:
     return {"seq": seq, "type": kind, "t": t, "step": int(round(t * 100)), **fields}
+
+
+def add_sample(store: RunStore, run_id: int, t: float, rows: list[tuple]) -> None:
+    """rows: (callsign, x, y, heading, speed, priority, mode, status)."""
+    names, *columns = (np.array(column) for column in zip(*rows))
+    store.add_sample(run_id, t, int(t), names.astype(object), *columns)
 
 
 @pytest.fixture
@@ -131,8 +138,9 @@ def test_codec_refuses_foreign_globals_and_other_formats() -> None:
 def test_database_is_in_wal_mode(store: RunStore) -> None:
     store.start_run("r", {}, "api")
     store.flush()
-    with sqlite3.connect(store.path) as db:
-        assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    for path in (store.path, store.bulk_path):
+        with sqlite3.connect(path) as db:
+            assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
 
 
 def test_events_commands_checkpoints_and_samples_round_trip(store: RunStore) -> None:
@@ -270,90 +278,108 @@ def test_a_command_flush_does_not_wait_for_a_checkpoint_being_encoded(store: Run
     assert store.last_checkpoint(run) == (1.0, 1, b"late checkpoint")
 
 
-def test_a_command_flush_does_not_wait_for_the_bulk_writes_queued_ahead_of_it(store: RunStore) -> None:
-    """A trajectory sample queued before an audit row, in the same batch of the writer: the audit
-    row is committed and the records-only flush released before the sample is prepared; a full
-    flush still waits for it, and nothing is lost."""
+SAMPLE_ROW = ("INSERT INTO samples (run_id, t, step, n, callsign, x, y, heading, speed, priority, mode, status) "
+              "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)")
+
+
+def test_a_command_flush_does_not_wait_for_a_bulk_write_being_committed(store: RunStore) -> None:
+    """A trajectory sample holding the bulk file's writer (being prepared) when an audit row comes:
+    the audit row is committed in the records file and its records-only flush released meanwhile; a
+    full flush waits for the sample; nothing is lost, and the sample's progress reaches the run."""
     run = store.start_run("r", {}, "api")
     store.flush()
-    writer_busy, release_writer, sample_started, release_sample = (threading.Event() for _ in range(4))
-
-    def busy_write() -> list:                  # holds the writer, so that the next three queue up together
-        writer_busy.set()
-        assert release_writer.wait(10)
-        return []
+    sample_started, release_sample = threading.Event(), threading.Event()
 
     def slow_sample() -> list:
         sample_started.set()
         assert release_sample.wait(10)
-        return [("INSERT INTO samples (run_id, t, step, n, callsign, x, y, heading, speed, priority, mode, "
-                 "status) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [(run, 1.0, 1, 0, *([b""] * 8))])]
+        return [(SAMPLE_ROW, [(run, 1.0, 1, 0, *([b""] * 8))])]
 
-    store._submit(_Write(busy_write))
-    assert writer_busy.wait(5)
-    store._submit(_Write(slow_sample, (run, 1.0, 1), kind=BULK))
+    store._submit(_Write(slow_sample, (run, 1.0, 1)), bulk=True)
+    assert sample_started.wait(5)
     store.add_command(run, seq_hint=None, t=1.0, step=1, name="patch_aircraft", source="api", client=None,
                       params={"callsign": "A1"}, ok=True)
-    acknowledged = threading.Event()
-    flusher = threading.Thread(target=lambda: (store.flush(timeout=10, records_only=True), acknowledged.set()))
-    flusher.start()
-    time.sleep(0.1)                             # the flush marker is queued behind the two writes
-    release_writer.set()
-    assert acknowledged.wait(5), "the records-only flush waited for the sample queued ahead of it"
-    assert sample_started.wait(5) and len(store.commands(run)[0]) == 1
+    store.flush(timeout=5, records_only=True)   # the bulk writer is still inside the sample
+    assert len(store.commands(run)[0]) == 1 and store.run(run).samples == 0
     with pytest.raises(TimeoutError):
         store.flush(timeout=0.2)                # a full flush waits for the sample
     release_sample.set()
     store.flush(timeout=10)
-    flusher.join(5)
-    with sqlite3.connect(store.path) as db:
+    summary = store.run(run)
+    assert summary.samples == 1 and (summary.run.last_t, summary.run.last_step) == (1.0, 1)
+    with sqlite3.connect(store.bulk_path) as db:
         assert db.execute("SELECT count(*) FROM samples WHERE run_id = ?", (run,)).fetchone()[0] == 1
-
-
-def test_a_command_flush_waits_for_one_bulk_write_in_progress_not_for_the_rest_of_its_batch(store: RunStore) -> None:
-    """Two samples in one batch of the writer, the first being prepared when an audit row arrives:
-    the audit row is committed and its records-only flush released between the two (one blob
-    transaction at a time), before the second sample is prepared; nothing is lost or reordered."""
-    run = store.start_run("r", {}, "api")
-    store.flush()
-    writer_busy, release_writer = threading.Event(), threading.Event()
-    started = [threading.Event(), threading.Event()]
-    release = [threading.Event(), threading.Event()]
-
-    def busy_write() -> list:                  # holds the writer, so that both samples queue up together
-        writer_busy.set()
-        assert release_writer.wait(10)
-        return []
-
-    def sample(k: int):
-        def prepare() -> list:
-            started[k].set()
-            assert release[k].wait(10)
-            return [("INSERT INTO samples (run_id, t, step, n, callsign, x, y, heading, speed, priority, mode, "
-                     "status) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [(run, float(k), k, 0, *([b""] * 8))])]
-        return prepare
-
-    store._submit(_Write(busy_write))
-    assert writer_busy.wait(5)
-    for k in range(2):
-        store._submit(_Write(sample(k), (run, float(k), k), kind=BULK))
-    release_writer.set()
-    assert started[0].wait(5)                   # the batch [sample 0, sample 1] is being written
-    store.add_command(run, seq_hint=None, t=1.0, step=1, name="patch_aircraft", source="api", client=None,
-                      params={"callsign": "A1"}, ok=True)
-    acknowledged = threading.Event()
-    flusher = threading.Thread(target=lambda: (store.flush(timeout=10, records_only=True), acknowledged.set()))
-    flusher.start()
-    time.sleep(0.1)
-    release[0].set()
-    assert acknowledged.wait(5), "the records-only flush waited for the second sample of the batch"
-    assert len(store.commands(run)[0]) == 1
-    assert started[1].wait(5)
-    release[1].set()
-    store.flush(timeout=10)
-    flusher.join(5)
     with sqlite3.connect(store.path) as db:
-        assert [row[0] for row in db.execute("SELECT step FROM samples WHERE run_id = ? ORDER BY id", (run,))] == [0, 1]
+        tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    assert "samples" not in tables and "checkpoints" not in tables and {"runs", "events", "commands"} <= tables
+
+
+def test_a_failed_bulk_write_is_reported_at_the_next_full_flush_and_makes_no_progress(store: RunStore) -> None:
+    run = store.start_run("r", {}, "api")
+    store._submit(_Write(lambda: [("INSERT INTO no_such_table VALUES (?)", [(1,)])], (run, 5.0, 5)), bulk=True)
+    store.add_events(run, [event(1, t=1.0)])
+    store.flush(records_only=True)              # the records file's writer has nothing to report
+    with pytest.raises(StoreError, match="bulk file"):
+        store.flush()
+    store.flush()                               # reported once
+    assert store.run(run).run.last_t == 1.0     # the event's progress, not the failed sample's
+
+
+def schema_1_store(path: Path) -> None:
+    """A store as schema 1 wrote it: one file, the samples and checkpoints in it."""
+    with RunStore(path) as store:
+        run = store.start_run("old", {"name": "old"}, "startup")
+        store.add_events(run, [event(1, t=1.0)])
+        store.add_checkpoint(run, 1.0, 100, b"old checkpoint")
+        add_sample(store, run, 1.0, [("A1", 1.0, 2.0, 0.5, 3.0, 1, 0, 0)])
+    with sqlite3.connect(path) as db:
+        db.execute(f"ATTACH DATABASE ? AS bulk", (str(bulk_path(path)),))
+        for table in ("checkpoints", "samples"):
+            schema = db.execute("SELECT sql FROM bulk.sqlite_master WHERE name = ?", (table,)).fetchone()[0]
+            db.execute(schema)
+            db.execute(f"INSERT INTO main.{table} SELECT * FROM bulk.{table}")
+        db.execute("UPDATE meta SET value = '1' WHERE key = 'schema_version'")
+        db.commit()
+        db.execute("DETACH DATABASE bulk")
+    for suffix in ("", "-wal", "-shm"):
+        Path(str(bulk_path(path)) + suffix).unlink(missing_ok=True)
+
+
+def test_a_schema_1_store_is_read_as_it_is_and_moved_to_two_files_by_a_writer(tmp_path: Path) -> None:
+    path = tmp_path / "runs.sqlite"
+    schema_1_store(path)
+    reader = RunReader(path)                    # read as it is: nothing is moved
+    assert reader.last_checkpoint(1) == (1.0, 100, b"old checkpoint")
+    assert reader.trajectories(1)["callsign"].tolist() == ["A1"] and not bulk_path(path).exists()
+    with RunStore(path) as store:
+        assert store.last_checkpoint(1) == (1.0, 100, b"old checkpoint")
+        assert store.run(1).samples == 1 and store.run(1).events == 1
+        add_sample(store, 1, 2.0, [("A1", 2.0, 2.0, 0.5, 3.0, 1, 0, 0)])
+        store.flush()
+    with sqlite3.connect(path) as db:
+        tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        assert db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()[0] == "2"
+    assert "samples" not in tables and "checkpoints" not in tables
+    assert RunReader(path).trajectories(1)["t"].tolist() == [1.0, 2.0]
+
+
+def test_a_store_without_its_bulk_file_or_with_a_damaged_one_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "runs.sqlite"
+    with RunStore(path) as store:
+        run = store.start_run("r", {}, "api")
+        for t in range(20):
+            add_sample(store, run, float(t), [(f"Z{i}", float(i), 0.0, 0.0, 1.0, 1, 0, 0) for i in range(200)])
+    bulk = bulk_path(path)
+    data = bulk.read_bytes()
+    bulk.write_bytes(data[:len(data) // 2])
+    for opener in (RunStore, RunReader):
+        with pytest.raises(StoreCorruptError, match="runs-bulk.sqlite"):
+            opener(path)
+    bulk.unlink()
+    for opener in (RunStore, RunReader):
+        with pytest.raises(StoreCorruptError, match="runs-bulk.sqlite is missing"):
+            opener(path)
+    assert not bulk.exists()                    # a writer refusing it did not create an empty one
 
 
 def test_checkpoints_waiting_behind_a_newer_one_of_the_same_run_are_not_encoded(store: RunStore) -> None:
