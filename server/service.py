@@ -37,6 +37,7 @@ import math
 import threading
 import time
 import traceback
+from dataclasses import replace
 from collections import deque
 from contextvars import ContextVar
 from pathlib import Path
@@ -471,6 +472,8 @@ class SimulationService:
             work = base.fork()
             flight = self._in_flight = _InFlight(base)
             hook = self.before_step
+            shown = self._snapshot if self._snapshot_of is base else None
+            scenario_name, units, speed = self._scenario.name, self._units, self._speed
         started = time.perf_counter()
         error: Exception | None = None
         try:
@@ -485,6 +488,16 @@ class SimulationService:
         except Exception as caught:
             error = caught
         step_s = time.perf_counter() - started
+        draft: Snapshot | None = None
+        if error is None:
+            # the stepped fork's snapshot, built off the lock (nothing else touches the fork until it is
+            # adopted): a command waits for the adoption, not for this (7-10 ms at 10k aircraft)
+            try:
+                draft = build_snapshot(work, version=0, running=True, sim_speed=speed, scenario=scenario_name,
+                                       units=units, error=None, previous=shown)
+            except Exception:               # built again under the lock, where a failure is handled
+                logger.exception("the step's snapshot could not be built off the lock")
+        snapshot_s = time.perf_counter() - started - step_s
         with self._lock:
             self._in_flight = None
             if self._sim is not base or self._stop.is_set():   # loaded, reset or stopping meanwhile: void
@@ -502,25 +515,28 @@ class SimulationService:
                 return False
             if not self._running:                   # paused meanwhile: the world stays where the pause found it
                 return False
-            self._adopt(work, flight.journal)
-            self._after_step(step_s)
+            draft = self._adopt(work, flight.journal, draft)
+            self._after_step(step_s, draft, snapshot_s)
         return True
 
-    def _adopt(self, work: Simulation, journal: list[Command]) -> None:
+    def _adopt(self, work: Simulation, journal: list[Command], draft: Snapshot | None = None) -> Snapshot | None:
         """Make the stepped fork the live world and replay on it the commands applied during its step
-        (their events and audit rows were written when they were first applied)."""
+        (their events and audit rows were written when they were first applied).  ``draft``: the
+        fork's snapshot built before the replay; returned patched at the rows the replayed commands
+        changed, or None if they changed more than rows (then the snapshot is built afresh)."""
         if self._snapshot_of is self._sim:
             self._snapshot_of = work                # the same run, one step on
         self._sim = work
         if not journal:
-            return
-        kept, void = len(work.events), []
+            return draft
+        kept, void, touched = len(work.events), [], set()
         self._replaying = True
         try:
             for command in journal:
                 # a command that takes no undo copy validates before it changes anything (patch_aircraft;
                 # at 10k aircraft a whole-world copy per replayed command held the lock up to 0.15 s)
                 saved = work.checkpoint() if command.undo else None
+                self._touched = None
                 try:
                     command.apply()
                 except Exception as error:          # e.g. its aircraft left the sector in that step
@@ -528,6 +544,10 @@ class SimulationService:
                         work.restore(saved)
                     void.append({"type": "command_void", "command": command.name, "source": command.source,
                                  "params": dict(command.params), "message": f"{type(error).__name__}: {error}"})
+                if self._touched is None or saved is not None:
+                    draft = None                    # it may have changed more than its rows
+                else:
+                    touched.update(self._touched)
                 if command.name in CHECKPOINTED_COMMANDS:
                     self._checkpoint_due = True
         finally:
@@ -536,6 +556,11 @@ class SimulationService:
             del work.events[kept:]
         if void:
             self._record(void)
+        if draft is not None and touched:
+            draft = patch_snapshot(draft, work, np.fromiter(touched, dtype=np.int64), version=draft.version,
+                                   running=draft.running, sim_speed=draft.sim_speed, error=draft.error,
+                                   units=self._units)
+        return draft
 
     def _crashed(self, error: Exception) -> bool:
         """The runner loop raised: log it (error event, status, health), pause, and say whether to go on.
@@ -660,13 +685,18 @@ class SimulationService:
         self._units = Units(scenario.units)
         self._error = None
 
-    def _publish(self, changed: list[int] | None = None) -> Snapshot:
+    def _publish(self, changed: list[int] | None = None, draft: Snapshot | None = None) -> Snapshot:
         """A new snapshot of the live world (lock held).  ``changed``: the world rows a command changed
         and nothing else did, so the last snapshot is patched at those rows instead of rebuilt
-        (``patch_snapshot``; at 100k aircraft ~5x cheaper)."""
+        (``patch_snapshot``; at 100k aircraft ~5x cheaper).  ``draft``: the live world's snapshot
+        already built (off the lock, by the runner), given its version and run state here."""
         previous = self._snapshot if self._snapshot_of is self._sim else None
         self._snapshot_of = self._sim
         self._version += 1
+        if draft is not None:
+            self._snapshot = replace(draft, version=self._version, running=self._running, sim_speed=self._speed,
+                                     error=self._error, created=time.monotonic())
+            return self._snapshot
         if changed is not None and previous is not None:
             patched = patch_snapshot(previous, self._sim, np.asarray(changed, dtype=np.int64), version=self._version,
                                      running=self._running, sim_speed=self._speed, error=self._error,
@@ -729,16 +759,17 @@ class SimulationService:
         self._after_step(time.perf_counter() - started)
         return True
 
-    def _after_step(self, step_s: float) -> None:
-        """The bookkeeping of a step just taken (lock held): events, recording, snapshot, step meter."""
+    def _after_step(self, step_s: float, draft: Snapshot | None = None, draft_s: float = 0.0) -> None:
+        """The bookkeeping of a step just taken (lock held): events, recording, snapshot, step meter.
+        ``draft``: the new world's snapshot, built off the lock in ``draft_s`` s."""
         self._collect_events(None)
         if self._recorder is not None:
             self._recorder.after_step(self._sim, [])   # samples at 1 Hz, checkpoints every 10 s of sim time
         self._checkpoint_if_due()
         started = time.perf_counter()
-        snapshot = self._publish()
-        self._meter.record(step_s, time.perf_counter() - started, snapshot.size, snapshot.time, snapshot.step,
-                           self._pacer.last_clamp)
+        snapshot = self._publish(draft=draft)
+        self._meter.record(step_s, time.perf_counter() - started + (draft_s if draft is not None else 0.0),
+                           snapshot.size, snapshot.time, snapshot.step, self._pacer.last_clamp)
 
     def _fail(self, error: Exception) -> None:
         frames = _frames(error)

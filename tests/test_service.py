@@ -18,7 +18,7 @@ from nav_core.state import Mode
 from server.run_store import RunStore
 from server.service import (ConflictError, EventLog, FieldError, NotFoundError, Pacer, ServiceBusy,
                             SimulationService, resolve_change)
-from server.snapshot import Snapshot
+from server.snapshot import RowIndex, Snapshot, build_snapshot
 
 
 def wait_for(condition: Callable[[], bool], timeout: float = 20.0) -> None:
@@ -313,6 +313,56 @@ def test_a_command_does_not_wait_for_the_step_in_progress(running_service: Simul
     assert service.aircraft_detail("A5")["priority"] == 0           # replayed on the adopted step
     changes = [e for e in service.events(type="priority_change") if e.get("callsign") == "A5"]
     assert len(changes) == 1 and changes[0]["step"] == at           # logged once, when it was applied
+
+
+def same_snapshot(shown: Snapshot, fresh: Snapshot) -> list[str]:
+    """The fields in which two snapshots of one world differ (version and creation time aside)."""
+    from dataclasses import fields
+
+    def same(a, b) -> bool:
+        if isinstance(a, np.ndarray):
+            return a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+        if isinstance(a, RowIndex):
+            return same(a.world_rows, b.world_rows) and same(a.callsign, b.callsign)
+        if hasattr(a, "__dataclass_fields__"):
+            return all(same(getattr(a, f.name), getattr(b, f.name)) for f in fields(a))
+        if isinstance(a, dict):
+            return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+        return a == b or (isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b))
+    return [f.name for f in fields(shown) if f.name not in ("version", "created")
+            and not same(getattr(shown, f.name), getattr(fresh, f.name))]
+
+
+def test_the_snapshot_built_off_the_lock_is_the_adopted_worlds_with_the_replayed_commands(
+        running_service: SimulationService) -> None:
+    """The runner builds a stepped world's snapshot before it takes the lock and patches it at the
+    rows of the commands replayed on adoption: what it publishes is what a fresh build of the
+    adopted world gives (checked from the next step's hook, which sees the live world's fork)."""
+    service = running_service
+    release, inside = threading.Event(), threading.Event()
+    compared: list[list[str]] = []
+
+    def stuck(sim) -> None:
+        inside.set()
+        release.wait(10)
+
+    def compare(sim) -> None:                       # the fork of the world the last step adopted
+        shown = service.snapshot()
+        fresh = build_snapshot(sim, version=shown.version, running=shown.running, sim_speed=shown.sim_speed,
+                               scenario=shown.scenario, units=service.units, error=shown.error)
+        compared.append(same_snapshot(shown, fresh))
+    wait_for(lambda: service.snapshot().step > 2)
+    service.before_step = stuck
+    assert inside.wait(5)
+    at = service.snapshot().step
+    service.patch_aircraft("A5", priority=0)
+    service.patch_aircraft("A3", priority=3, speed=0.5)
+    service.before_step = compare
+    release.set()
+    wait_for(lambda: len(compared) >= 3)
+    service.before_step = None
+    assert service.aircraft_detail("A5")["priority"] == 0 and service.snapshot().step > at + 1
+    assert compared[:3] == [[], [], []]
 
 
 def test_a_replayed_command_that_no_longer_applies_is_logged_void(running_service: SimulationService) -> None:
