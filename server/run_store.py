@@ -14,9 +14,12 @@ and thread.  SQLite lets one transaction at a time write a file, so in one file 
 waited for its audit row behind whatever blob was being committed, and behind the write-ahead log
 being copied back into the file when that blob filled it (p99 50 ms at 10k aircraft); in two files the
 records are committed while a blob is.  Readers attach the bulk file, so every query sees the tables
-of both.  A store of schema 1 (one file) is read as it is and moved to two files when a writer opens
-it (the bulk tables copied, then dropped from the first file: a crash in between leaves a store that
-reopens and finishes the move).  :class:`RunRecorder` holds the recording cadence (a sample every 1 s of sim
+of both.  A run's scenario as loaded is a row of ``run_scenarios``, not a column of its ``runs``
+row: every step's events advance the run's ``last_t``, and SQLite writes an updated row whole, so
+with the scenario in it each of those commits wrote the scenario again (2 MB at 10k aircraft, 20 MB
+at 100k, where an audit row waited 0.6 s behind them).  A store of schema 1 (one file) is read as it is and moved to two files when a writer opens
+it (the bulk tables copied, then dropped from the first file and the scenarios moved out of the runs'
+rows: a crash in between leaves a store that reopens and finishes the move).  :class:`RunRecorder` holds the recording cadence (a sample every 1 s of sim
 time, a checkpoint every 10 s) for the service's runner.
 
 Why the standard library's ``sqlite3`` and no ORM: six tables, a handful of fixed statements and one
@@ -105,8 +108,9 @@ _SQLITE_MAGIC = b"SQLite format 3\x00"
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS runs (
-    id INTEGER PRIMARY KEY, name TEXT NOT NULL, source TEXT NOT NULL, scenario TEXT NOT NULL,
+    id INTEGER PRIMARY KEY, name TEXT NOT NULL, source TEXT NOT NULL,
     started REAL NOT NULL, finished REAL, status TEXT NOT NULL, last_t REAL, last_step INTEGER);
+CREATE TABLE IF NOT EXISTS run_scenarios (run_id INTEGER PRIMARY KEY, scenario TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS events (
     seq INTEGER PRIMARY KEY, run_id INTEGER NOT NULL, type TEXT NOT NULL, t REAL, step INTEGER,
     data TEXT NOT NULL);
@@ -404,6 +408,7 @@ class RunReader:
         try:
             with self._reading() as db:
                 version = check_store_contents(db, self.path, created=False)
+            self._schema = version or SCHEMA_VERSION
             if version is not None and version >= 2:
                 if not bulk.is_file():
                     raise _missing_bulk(self.path)
@@ -478,7 +483,8 @@ class RunReader:
     def run_scenario(self, run_id: int) -> dict[str, Any] | None:
         """The scenario the run was started with, or None if there is no such run."""
         with self._reading() as db:
-            row = db.execute("SELECT scenario FROM runs WHERE id = ?", (run_id,)).fetchone()
+            table = "runs WHERE id" if self._schema == 1 else "run_scenarios WHERE run_id"
+            row = db.execute(f"SELECT scenario FROM {table} = ?", (run_id,)).fetchone()
         return None if row is None else json.loads(row[0])
 
     def last_checkpoint(self, run_id: int) -> tuple[float, int, bytes] | None:
@@ -642,18 +648,20 @@ class RunStore(RunReader):
         self._bulk_db.executescript(_BULK_SCHEMA)
         self._bulk_db.execute("INSERT OR IGNORE INTO bulk_meta (key, value) VALUES ('schema_version', ?)",
                               (str(SCHEMA_VERSION),))
+        if version == 1:
+            self._move_bulk_tables()
+        self._schema = SCHEMA_VERSION
         self._db.executescript(_SCHEMA)
         if version is None:
             self._db.execute("INSERT INTO meta (key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
-        elif version == 1:
-            self._move_bulk_tables()
         self._next_run_id = 1 + self._db.execute("SELECT COALESCE(MAX(id), 0) FROM runs").fetchone()[0]
         self._next_command_id = 1 + self._db.execute("SELECT COALESCE(MAX(id), 0) FROM commands").fetchone()[0]
 
     def _move_bulk_tables(self) -> None:
         """Schema 1 -> 2: copy the samples and checkpoints to the bulk file (one transaction there),
-        then drop them here and say schema 2 (one transaction here).  Interrupted after the first,
-        the next open copies again (the same ids replace the same rows) and finishes."""
+        then, in one transaction here, drop them, move each run's scenario out of its ``runs`` row
+        into ``run_scenarios`` and say schema 2.  Interrupted after the first, the next open copies
+        again (the same ids replace the same rows) and finishes."""
         db = self._db
         db.execute("ATTACH DATABASE ? AS bulk", (str(self.bulk_path),))
         try:
@@ -664,6 +672,9 @@ class RunStore(RunReader):
             db.execute("BEGIN IMMEDIATE")
             for table in _BULK_TABLES:
                 db.execute(f"DROP TABLE main.{table}")
+            db.execute("CREATE TABLE main.run_scenarios (run_id INTEGER PRIMARY KEY, scenario TEXT NOT NULL)")
+            db.execute("INSERT INTO main.run_scenarios (run_id, scenario) SELECT id, scenario FROM main.runs")
+            db.execute("ALTER TABLE main.runs DROP COLUMN scenario")
             db.execute("UPDATE main.meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),))
             db.execute("COMMIT")
         except sqlite3.Error:
@@ -684,9 +695,11 @@ class RunStore(RunReader):
         """A new live run of ``scenario`` (the scenario as loaded, JSON-able); its id."""
         with self._ids:
             run_id, self._next_run_id = self._next_run_id, self._next_run_id + 1
-        row = (run_id, name, source, _json(scenario), time.time(), "live")
-        self._submit(_Write(lambda: [("INSERT INTO runs (id, name, source, scenario, started, status) "
-                                      "VALUES (?, ?, ?, ?, ?, ?)", [row])]))
+        row = (run_id, name, source, time.time(), "live")
+        self._submit(_Write(lambda: [("INSERT INTO runs (id, name, source, started, status) VALUES (?, ?, ?, ?, ?)",
+                                      [row]),
+                                     ("INSERT INTO run_scenarios (run_id, scenario) VALUES (?, ?)",
+                                      [(run_id, _json(scenario))])]))
         return run_id
 
     def finish_run(self, run_id: int, status: str = "finished") -> None:

@@ -325,6 +325,23 @@ def test_a_failed_bulk_write_is_reported_at_the_next_full_flush_and_makes_no_pro
     assert store.run(run).run.last_t == 1.0     # the event's progress, not the failed sample's
 
 
+def test_a_runs_progress_does_not_rewrite_its_scenario(store: RunStore) -> None:
+    """Every step's events advance the run's last t; the scenario as loaded (megabytes at 10k
+    aircraft and more) is in a row of its own, so that update writes a page or two to the log, not
+    the whole scenario again (at 100k aircraft that made an audit row wait 0.6 s)."""
+    scenario = {"name": "big", "aircraft": [{"callsign": f"A{i}", "note": "x" * 200} for i in range(20_000)]}
+    run = store.start_run("big", scenario, "startup")
+    store.flush()
+    with sqlite3.connect(store.path) as db:
+        db.execute("PRAGMA wal_checkpoint(TRUNCATE)")       # the log starts empty
+        for k in range(20):
+            store.add_events(run, [event(k + 1, t=float(k))])
+            store.flush(records_only=True)
+        frames = db.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()[1]
+    assert store.run_scenario(run) == scenario and store.latest_run().last_t == 19.0
+    assert 0 < frames < 200, f"{frames} pages written for 20 small commits"
+
+
 def schema_1_store(path: Path) -> None:
     """A store as schema 1 wrote it: one file, the samples and checkpoints in it."""
     with RunStore(path) as store:
@@ -338,6 +355,9 @@ def schema_1_store(path: Path) -> None:
             schema = db.execute("SELECT sql FROM bulk.sqlite_master WHERE name = ?", (table,)).fetchone()[0]
             db.execute(schema)
             db.execute(f"INSERT INTO main.{table} SELECT * FROM bulk.{table}")
+        db.execute("ALTER TABLE runs ADD COLUMN scenario TEXT")       # schema 1 kept it in the run's row
+        db.execute("UPDATE runs SET scenario = (SELECT scenario FROM run_scenarios WHERE run_id = runs.id)")
+        db.execute("DROP TABLE run_scenarios")
         db.execute("UPDATE meta SET value = '1' WHERE key = 'schema_version'")
         db.commit()
         db.execute("DETACH DATABASE bulk")
@@ -349,18 +369,21 @@ def test_a_schema_1_store_is_read_as_it_is_and_moved_to_two_files_by_a_writer(tm
     path = tmp_path / "runs.sqlite"
     schema_1_store(path)
     reader = RunReader(path)                    # read as it is: nothing is moved
-    assert reader.last_checkpoint(1) == (1.0, 100, b"old checkpoint")
+    assert reader.last_checkpoint(1) == (1.0, 100, b"old checkpoint") and reader.run_scenario(1) == {"name": "old"}
     assert reader.trajectories(1)["callsign"].tolist() == ["A1"] and not bulk_path(path).exists()
     with RunStore(path) as store:
         assert store.last_checkpoint(1) == (1.0, 100, b"old checkpoint")
-        assert store.run(1).samples == 1 and store.run(1).events == 1
+        assert store.run(1).samples == 1 and store.run(1).events == 1 and store.run_scenario(1) == {"name": "old"}
         add_sample(store, 1, 2.0, [("A1", 2.0, 2.0, 0.5, 3.0, 1, 0, 0)])
         store.flush()
     with sqlite3.connect(path) as db:
         tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         assert db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()[0] == "2"
-    assert "samples" not in tables and "checkpoints" not in tables
-    assert RunReader(path).trajectories(1)["t"].tolist() == [1.0, 2.0]
+        columns = [row[1] for row in db.execute("PRAGMA table_info(runs)")]
+    assert "samples" not in tables and "checkpoints" not in tables and "scenario" not in columns
+    reader = RunReader(path)
+    assert reader.trajectories(1)["t"].tolist() == [1.0, 2.0] and reader.run_scenario(1) == {"name": "old"}
+    assert reader.latest_run().name == "old" and reader.latest_run().last_t == 2.0
 
 
 def test_a_store_without_its_bulk_file_or_with_a_damaged_one_is_refused(tmp_path: Path) -> None:
