@@ -5,7 +5,9 @@ starts `nfatc serve` as a separate process on a free loopback port (the scenario
 JSON file), lets it warm up, then drives a bounded open-loop load with httpx from worker threads:
 ``--rate`` requests/s for ``--duration`` seconds, mixed 50 % GET /api/aircraft/{cs}, 25 % GET
 /api/simulation, 25 % PATCH priority.  It prints p50 / p99 / max latency per endpoint and the
-runner's achieved step rate against real time (from /api/simulation), then what a viewer and a
+runner's achieved step rate against real time (from /api/simulation), where a command's time went in
+the service (its Server-Timing phases: waiting for the simulation's lock, applying it, its audit
+row's commit), then what a viewer and a
 pager pay: the live stream's frame (``/api/stream``, JSON and binary: bytes per frame and the time
 between frames) and one page of ``GET /api/aircraft?limit=1000``, and the server's resident memory,
 next to the targets:
