@@ -1,28 +1,29 @@
-"""The durable run store: every live run recorded in one embedded SQLite database.
+"""The durable run store: every live run recorded in an embedded SQLite database of two files.
 
-Owns the database file under ``--data-dir``: its schema, its single writer, its readers, and the
+Owns the database files under ``--data-dir``: their schema, their writers, their readers, and the
 check that refuses a damaged file.  A run is the scenario as loaded, its events (numbered by the
 service-wide ``seq``, which keeps increasing across restarts: :meth:`RunStore.max_event_seq`), its
 operator commands (the audit trail: who changed what, from where, with what result), periodic
 checkpoints of the world (:mod:`server.checkpoint_codec` bytes) and trajectory samples.  Uploaded
-scenarios live here too.
+scenarios live here too.  :class:`RunRecorder` holds the recording cadence (a sample every 1 s of
+sim time, a checkpoint every 10 s) for the service's runner.
 
-Two files.  The records (runs, events, the audit trail, scenarios) are in ``runs.sqlite``; the bulk
-data (samples and checkpoints: at 10k aircraft a sample is ~0.2 MB a second and a checkpoint ~1.3 MB,
-at 100k ten times that) in ``runs-bulk.sqlite`` beside it, each file with its own writer connection
-and thread.  SQLite lets one transaction at a time write a file, so in one file an operator's command
-waited for its audit row behind whatever blob was being committed, and behind the write-ahead log
-being copied back into the file when that blob filled it (p99 50 ms at 10k aircraft); in two files the
-records are committed while a blob is.  Readers attach the bulk file, so every query sees the tables
-of both.  A run's scenario as loaded is a row of ``run_scenarios``, not a column of its ``runs``
-row: every step's events advance the run's ``last_t``, and SQLite writes an updated row whole, so
-with the scenario in it each of those commits wrote the scenario again (2 MB at 10k aircraft, 20 MB
-at 100k, where an audit row waited 0.6 s behind them).  A store of schema 1 (one file) is read as it is and moved to two files when a writer opens
-it (the bulk tables copied, then dropped from the first file and the scenarios moved out of the runs'
-rows: a crash in between leaves a store that reopens and finishes the move).  :class:`RunRecorder` holds the recording cadence (a sample every 1 s of sim
-time, a checkpoint every 10 s) for the service's runner.
+Two files.  The records (runs, events, the audit trail, scenarios) are in ``runs.sqlite``; the
+bulk data (samples and checkpoints: at 10k aircraft a sample is ~0.2 MB a second and a checkpoint
+~1.3 MB, at 100k ten times that) in ``runs-bulk.sqlite`` beside it, each file with its own writer
+connection and thread.  SQLite lets one transaction at a time write a file, so in one file an
+operator's command waited for its audit row behind whatever blob was being committed, and behind
+the write-ahead log being copied back into the file when that blob filled it; in two files the
+records are committed while a blob is.  Readers attach the bulk file, so every query sees the
+tables of both.  A run's scenario as loaded is a row of ``run_scenarios``, not a column of its
+``runs`` row: every step's events advance the run's ``last_t``, and SQLite writes an updated row
+whole, so with the scenario in it each of those commits wrote the scenario again (2 MB at 10k
+aircraft, 20 MB at 100k, where an audit row waited 0.6 s behind them).  A store of schema 1 (one
+file, the scenario in the run's row) is read as it is and moved when a writer opens it (the bulk
+tables copied to the second file, then dropped from the first and the scenarios moved out of the
+runs' rows: a crash in between leaves a store that reopens and finishes the move).
 
-Why the standard library's ``sqlite3`` and no ORM: six tables, a handful of fixed statements and one
+Why the standard library's ``sqlite3`` and no ORM: nine tables in two files, a handful of fixed statements and one
 schema version in a ``meta`` row; an ORM or a migrations framework would add a dependency and a layer
 of indirection over SQL that is shorter written out.
 

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from nav_core import metrics as nav_metrics
-from nav_core.engine import Simulation
+from nav_core.engine import Simulation, time_bound
 from nav_core.params import NFParams
 from nav_core.scenario import Units
 from nav_core.state import MODE_NAMES, STATUS_NAMES, Mode, Status, controlled, in_world
@@ -110,6 +110,7 @@ class Snapshot:
     created: float
     index: RowIndex
     figures: nav_metrics.FlightFigures | None = field(default=None, repr=False)   # of every world row
+    pairs: "PairIndex | None" = field(default=None, repr=False)   # threat_owner / threat_other grouped
 
     @property
     def size(self) -> int:
@@ -127,10 +128,14 @@ class Snapshot:
 
     def threats_of(self, row: int) -> list[str]:
         """Callsigns in the close threat set of the aircraft at ``row`` (those it yields to)."""
+        if self.pairs is not None:
+            return self.callsign[self.pairs.partners(row, by_owner=True)].tolist()
         return self.callsign[self.threat_other[self.threat_owner == row]].tolist()
 
     def yielding_to(self, row: int) -> list[str]:
         """Callsigns of the aircraft that have ``row`` in their close threat set (yield to it)."""
+        if self.pairs is not None:
+            return self.callsign[self.pairs.partners(row, by_owner=False)].tolist()
         return self.callsign[self.threat_owner[self.threat_other == row]].tolist()
 
     def threat_lists(self, rows: np.ndarray) -> tuple[list[list[str]], list[list[str]]]:
@@ -139,6 +144,27 @@ class Snapshot:
         row took 0.8 s for a page of 1000)."""
         return _group(self.threat_owner, self.threat_other, self.callsign, rows), \
             _group(self.threat_other, self.threat_owner, self.callsign, rows)
+
+
+class PairIndex:
+    """A snapshot's threat pairs grouped by owner and by other (a stable sort of each, made on first
+    use), so one aircraft's threats are a binary search, not a pass over every pair (1 ms per
+    aircraft detail at 100k aircraft).  Shared by the snapshots a command patches (same pairs)."""
+
+    def __init__(self, owner: np.ndarray, other: np.ndarray):
+        self._owner, self._other = owner, other
+        self._sorted: dict[bool, tuple[np.ndarray, np.ndarray]] = {}
+
+    def partners(self, row: int, by_owner: bool) -> np.ndarray:
+        """The other ends of ``row``'s pairs as owner (``by_owner``) or as other, in pair order."""
+        found = self._sorted.get(by_owner)
+        if found is None:
+            key = self._owner if by_owner else self._other
+            order = np.argsort(key, kind="stable")
+            found = self._sorted[by_owner] = (key[order], order)
+        keys, order = found
+        lo, hi = np.searchsorted(keys, row, side="left"), np.searchsorted(keys, row, side="right")
+        return (self._other if by_owner else self._owner)[order[lo:hi]]
 
 
 def _group(key: np.ndarray, value: np.ndarray, names: np.ndarray, rows: np.ndarray) -> list[list[str]]:
@@ -172,16 +198,43 @@ def run_metrics(sim: Simulation, units: Units | None = None,
     return m
 
 
+COUNTED = {"by_status": "status", "by_class": "priority", "by_mode": "mode"}   # counts group -> row field
+
+
+def _ordered_counts(by_status: dict[str, int], by_class: dict[str, int],
+                    by_mode: dict[str, int]) -> dict[str, dict[str, int]]:
+    """The counts in their published form: every status in table order, the classes and modes
+    present (count > 0), classes ascending, modes in table order."""
+    return {
+        "by_status": {str(name): int(by_status.get(str(name), 0)) for name in STATUS_NAME_TABLE},
+        "by_class": {key: int(by_class[key]) for key in sorted(by_class, key=int) if by_class[key] > 0},
+        "by_mode": {str(name): int(by_mode[str(name)]) for name in MODE_NAME_TABLE if by_mode.get(str(name), 0) > 0},
+    }
+
+
+def _patched_counts(previous: dict[str, dict[str, int]], before: dict[str, np.ndarray],
+                    after: dict[str, np.ndarray]) -> dict[str, dict[str, int]]:
+    """``previous`` counts with the changed rows' values ``before`` taken out and ``after`` put in
+    (COUNTED fields of those rows): what ``_counts`` gives afresh, without a pass over every row."""
+    groups = {}
+    for group, name in COUNTED.items():
+        tally = dict(previous[group])
+        for value in before[name].tolist():
+            tally[str(value)] = tally.get(str(value), 0) - 1
+        for value in after[name].tolist():
+            tally[str(value)] = tally.get(str(value), 0) + 1
+        groups[group] = tally
+    return _ordered_counts(**groups)
+
+
 def _counts(world_status: np.ndarray, priority: np.ndarray, mode_code: np.ndarray) -> dict[str, dict[str, int]]:
     """Counts by status over every row ever in the world; by class and by mode over those in it."""
     by_status = np.bincount(world_status.astype(np.int64), minlength=len(STATUS_NAME_TABLE))
     by_class = np.bincount(priority, minlength=1) if priority.size else np.zeros(0, dtype=np.int64)
     by_mode = np.bincount(mode_code, minlength=len(MODE_NAME_TABLE))
-    return {
-        "by_status": {str(STATUS_NAME_TABLE[i]): int(by_status[i]) for i in range(len(STATUS_NAME_TABLE))},
-        "by_class": {str(int(c)): int(by_class[c]) for c in np.flatnonzero(by_class)},
-        "by_mode": {str(MODE_NAME_TABLE[m]): int(by_mode[m]) for m in np.flatnonzero(by_mode)},
-    }
+    return _ordered_counts({str(STATUS_NAME_TABLE[i]): int(by_status[i]) for i in range(len(STATUS_NAME_TABLE))},
+                           {str(int(c)): int(by_class[c]) for c in np.flatnonzero(by_class)},
+                           {str(MODE_NAME_TABLE[m]): int(by_mode[m]) for m in np.flatnonzero(by_mode)})
 
 
 # the per-row arrays of a snapshot, as _row_arrays computes them for any set of world rows
@@ -207,7 +260,7 @@ def _row_arrays(sim: Simulation, rows: np.ndarray, units: Units, figures: nav_me
     still = (mode_code == Mode.OBSTACLE) | (mode_code == Mode.MOVING_OBSTACLE)
     position = pick(world.position)
     target = pick(world.target)
-    bound = pick(sim.bound)
+    bound = time_bound(pick(world.desired_speed), sim.config.params.eps)     # sim.bound of the rows only
     bound = np.where(still, np.nan, bound)
     elapsed = world.time - pick(world.spawn_time)
     holding = pick(world.status) == Status.HOLDING
@@ -263,6 +316,8 @@ def build_snapshot(sim: Simulation, *, version: int, running: bool, sim_speed: f
     else:
         threat_owner = threat_other = np.zeros(0, dtype=np.int64)
 
+    owner_rows = np.ascontiguousarray(threat_owner, dtype=np.int64)
+    other_rows = np.ascontiguousarray(threat_other, dtype=np.int64)
     figures = nav_metrics.flight_figures(sim)
     in_world_figures = figures if everyone else nav_metrics.flight_figures(sim, rows)
     arrays = {name: _frozen(value) for name, value in
@@ -274,8 +329,9 @@ def build_snapshot(sim: Simulation, *, version: int, running: bool, sim_speed: f
         length_unit=units.length_name, speed_unit=units.speed_name,
         callsign=index.callsign,
         in_los=_frozen(in_los),
-        threat_owner=_frozen(np.ascontiguousarray(threat_owner, dtype=np.int64)),
-        threat_other=_frozen(np.ascontiguousarray(threat_other, dtype=np.int64)),
+        threat_owner=_frozen(owner_rows),
+        threat_other=_frozen(other_rows),
+        pairs=PairIndex(owner_rows, other_rows),
         metrics=run_metrics(sim, units, figures),
         counts=_counts(world.status, arrays["priority"], world.mode[rows].astype(np.int64)),
         params=params,
@@ -301,8 +357,9 @@ def patch_snapshot(previous: Snapshot, sim: Simulation, changed: np.ndarray, *, 
         return None
     rows = previous.index.world_rows
     changed = np.unique(np.asarray(changed, dtype=np.int64))
-    if previous.figures.arrived.size != world.size or rows.size != int(np.count_nonzero(in_world(world))) \
-            or not np.all(in_world(world)[rows]):
+    inside = in_world(world)
+    if previous.figures.arrived.size != world.size or rows.size != int(np.count_nonzero(inside)) \
+            or not np.all(inside[rows]):
         return None
     positions = np.searchsorted(rows, changed)
     if np.any(positions >= rows.size) or np.any(rows[np.minimum(positions, rows.size - 1)] != changed):
@@ -310,11 +367,12 @@ def patch_snapshot(previous: Snapshot, sim: Simulation, changed: np.ndarray, *, 
     fresh = nav_metrics.flight_figures(sim, changed)
     figures = replace(previous.figures, **{name: _updated(getattr(previous.figures, name), changed, value)
                                            for name, value in vars(fresh).items()})
-    arrays = {name: _updated(getattr(previous, name), positions, value)
-              for name, value in _row_arrays(sim, changed, units, fresh).items()}
+    values = _row_arrays(sim, changed, units, fresh)
+    counts = _patched_counts(previous.counts, {name: getattr(previous, name)[positions] for name in COUNTED.values()},
+                             {name: values[name] for name in COUNTED.values()})
+    arrays = {name: _updated(getattr(previous, name), positions, value) for name, value in values.items()}
     return replace(previous, version=version, running=running, sim_speed=sim_speed, error=error,
-                   metrics=run_metrics(sim, units, figures),
-                   counts=_counts(world.status, arrays["priority"], world.mode[rows].astype(np.int64)),
+                   metrics=run_metrics(sim, units, figures), counts=counts,
                    created=wallclock.monotonic(), figures=figures, **arrays)
 
 

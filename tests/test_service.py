@@ -329,7 +329,7 @@ def same_snapshot(shown: Snapshot, fresh: Snapshot) -> list[str]:
         if isinstance(a, dict):
             return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
         return a == b or (isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b))
-    return [f.name for f in fields(shown) if f.name not in ("version", "created")
+    return [f.name for f in fields(shown) if f.name not in ("version", "created", "pairs")   # pairs: of threat_*
             and not same(getattr(shown, f.name), getattr(fresh, f.name))]
 
 

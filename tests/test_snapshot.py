@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from nav_core.scenario import Units, build_simulation, load_scenario
 from nav_core.state import Mode, in_world
-from server.snapshot import ROW_FIELDS, build_snapshot, patch_snapshot
+from server.snapshot import ROW_FIELDS, PairIndex, build_snapshot, patch_snapshot
 
 SCENARIOS = ("sector_random_50", "stream_crossing", "three_obstacles")
 MODES = (None, Mode.NORMAL, Mode.EMERGENCY, Mode.FAULTY, Mode.OBSTACLE)
@@ -87,3 +87,26 @@ def test_a_patch_does_not_apply_across_a_step_or_a_change_of_rows() -> None:
     sim.remove(str(sim.world.callsign[3]))
     assert patch_snapshot(previous, sim, np.array([0]), version=3, running=True, sim_speed=1.0, error=None,
                           units=units) is None
+
+
+@settings(max_examples=200, deadline=None)
+@given(pairs=st.lists(st.tuples(st.integers(0, 12), st.integers(0, 12)), max_size=60), row=st.integers(0, 13))
+def test_the_pair_index_lists_a_rows_partners_as_a_pass_over_every_pair_does(pairs, row) -> None:
+    """An aircraft's threats and the aircraft yielding to it, by binary search in the sorted pairs:
+    the same callsigns in the same (pair) order as the mask over every pair."""
+    owner = np.array([a for a, _ in pairs], dtype=np.int64)
+    other = np.array([b for _, b in pairs], dtype=np.int64)
+    index = PairIndex(owner, other)
+    assert index.partners(row, by_owner=True).tolist() == other[owner == row].tolist()
+    assert index.partners(row, by_owner=False).tolist() == owner[other == row].tolist()
+    assert index.partners(row, by_owner=True).tolist() == other[owner == row].tolist()    # from the cache
+
+
+def test_a_snapshots_threat_lists_come_from_its_pair_index() -> None:
+    sim, units = world_after("sector_random_50", 120)
+    snapshot = snapshot_of(sim, units, 1)
+    assert snapshot.pairs is not None and snapshot.threat_owner.size > 0
+    owner, other, names = snapshot.threat_owner, snapshot.threat_other, snapshot.callsign
+    for row in range(snapshot.size):
+        assert snapshot.threats_of(row) == names[other[owner == row]].tolist()
+        assert snapshot.yielding_to(row) == names[owner[other == row]].tolist()
