@@ -125,6 +125,11 @@ def threat_pairs(position: np.ndarray, priority: np.ndarray, owner_mask: np.ndar
     return directed_threats(i, j, position, priority, owner_mask, sensing_radius)
 
 
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
+
+
 @dataclass
 class NeighbourCache:
     """Candidate pairs within R_s + skin, reused until some agent has moved more than skin / 2.
@@ -152,8 +157,9 @@ class NeighbourCache:
             moved = position - self.anchor
             stale = bool(np.max(np.einsum("ij,ij->i", moved, moved), initial=0.0) > (0.5 * self.skin) ** 2)
         if stale:
-            self.i, self.j = candidate_pairs(position, sensing_radius + self.skin)
-            self.anchor = position.copy()
+            # replaced, never written into (read-only): a checkpoint shares them (server.checkpoint_codec)
+            self.i, self.j = (_read_only(pairs) for pairs in candidate_pairs(position, sensing_radius + self.skin))
+            self.anchor = _read_only(position.copy())
             self.rows = n
             self.builds += 1
         self.uses += 1

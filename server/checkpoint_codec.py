@@ -80,10 +80,11 @@ def capture_state(sim: Simulation) -> dict[str, Any]:
     for name in DERIVED_FIELDS:
         state.pop(name, None)
     cache = state.get("cache")
-    if isinstance(cache, NeighbourCache):   # checkpoint() shares the live cache: copy it
-        state["cache"] = dataclasses.replace(
-            cache, i=cache.i.copy(), j=cache.j.copy(),
-            anchor=None if cache.anchor is None else cache.anchor.copy())
+    if isinstance(cache, NeighbourCache):
+        # checkpoint() shares the live cache object: take one of our own.  Its arrays are shared: the
+        # cache replaces them on a rebuild and never writes into them (they are read-only), so the
+        # encoder may pickle them later (copying them cost 35 ms at 100k aircraft, under the lock)
+        state["cache"] = dataclasses.replace(cache)
     state["events"] = [dict(event) for event in state.get("events", [])]
     return state
 
