@@ -814,16 +814,19 @@ class RunStore(RunReader):
 
     def add_sample(self, run_id: int, t: float, step: int, callsign: np.ndarray, x: np.ndarray, y: np.ndarray,
                    heading: np.ndarray, speed: np.ndarray, priority: np.ndarray, mode: np.ndarray,
-                   status: np.ndarray) -> None:
+                   status: np.ndarray, copy: bool = True) -> None:
         """One trajectory sample: equal-length columns, one row per aircraft (internal units:
-        heading in radians CCW from +x, speed in length/s).  Copied here; encoded on the writer."""
+        heading in radians CCW from +x, speed in length/s).  Copied here (``copy=False``: the caller
+        hands over arrays nobody else holds, taken as they are where their type fits); encoded on
+        the writer."""
         columns = {"x": x, "y": y, "heading": heading, "speed": speed, "priority": priority, "mode": mode,
                    "status": status}
         n = len(callsign)
         if any(len(values) != n for values in columns.values()):
             raise ValueError("sample columns differ in length")
-        copies = {name: np.array(values, dtype=SAMPLE_DTYPES[name]) for name, values in columns.items()}
-        names = np.array(callsign, dtype=object)
+        take = np.array if copy else np.asarray
+        copies = {name: take(values, dtype=SAMPLE_DTYPES[name]) for name, values in columns.items()}
+        names = take(callsign, dtype=object)
 
         def prepare() -> list[tuple[str, list[tuple[Any, ...]]]]:
             packed = [_pack(copies[name], dtype) for name, dtype in SAMPLE_DTYPES.items()]
@@ -996,10 +999,10 @@ class RunRecorder:
         tolerance = 1e-6 * max(sim.config.dt, 1e-9)
         if t >= self.next_sample - tolerance:
             rows = np.flatnonzero(in_world(world))
-            position = world.position[rows]
+            position = world.position[rows]       # every column a fresh gather: handed over, not copied again
             self.store.add_sample(self.run_id, t, step, world.callsign[rows], position[:, 0], position[:, 1],
                                   world.heading[rows], world.speed[rows], world.priority[rows], world.mode[rows],
-                                  world.status[rows])
+                                  world.status[rows], copy=False)
             self.next_sample = _next_multiple(t, self.sample_interval, tolerance)
         if t >= self.next_checkpoint - tolerance:
             state = capture_state(sim)
