@@ -555,7 +555,7 @@ def test_recorder_cadence() -> None:
         def add_events(self, run_id, events) -> None:
             self.events += len(events)
 
-        def add_sample(self, run_id, t, step, callsign, *columns) -> None:
+        def add_sample(self, run_id, t, step, callsign, *columns, copy=True) -> None:
             self.samples.append(round(t, 6))
 
         def add_checkpoint(self, run_id, t, step, blob) -> None:
