@@ -17,7 +17,8 @@ O(N^2), recomputed every step) is timed at small N.
 
 --quick stops at N = 10k.  Runs single-threaded (the targets are "on one core"), except the
 thread-scaling section (--no-thread-scaling skips it, --thread-scaling-only runs just it).
-Targets: <= 2 us per agent-step at N = 10k; t(100k) / t(10k) <= 12 (near-linear scaling).
+Targets: <= 2 us per agent-step at N = 10k (the numpy step's), <= 0.5 (the compiled kernel's, to
+beat RVO2's link-time-optimised build); t(100k) / t(10k) <= 12 (near-linear scaling).
 
 World (seeded): N aircraft (profile AIRCRAFT, class 1, r = 0.5, u_d = 1) in a disc of radius
 R_w = R_s sqrt(N / 10) (density 10 / (pi R_s^2), R_s = 3), uniform random positions relaxed
@@ -77,7 +78,8 @@ QUICK_NS = (100, 1_000, 10_000)
 NAIVE_NS = (100, 1_000, 5_000)
 LAW_NS = (1_000, 10_000, 100_000)
 
-TARGET_US_AT_10K = 2.0
+TARGET_US_AT_10K = 2.0            # the first numpy step's target
+TARGET_US_COMPILED_AT_10K = 0.5   # the compiled kernel's (issue 11: beat RVO2's link-time-optimised build)
 TARGET_RATIO_100K_10K = 12.0
 
 
@@ -550,6 +552,8 @@ def main(argv: list[str] | None = None) -> int:
     targets = {
         "us_per_agent_step_at_10k": {"target": TARGET_US_AT_10K, "measured": us_10k,
                                      "met": None if us_10k is None else us_10k <= TARGET_US_AT_10K},
+        "compiled_us_per_agent_step_at_10k": {"target": TARGET_US_COMPILED_AT_10K, "measured": us_10k,
+                                              "met": None if us_10k is None else us_10k <= TARGET_US_COMPILED_AT_10K},
         "ratio_100k_10k": {"target": TARGET_RATIO_100K_10K, "measured": ratio,
                            "met": None if ratio is None else ratio <= TARGET_RATIO_100K_10K},
     }
@@ -558,6 +562,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  us per agent-step at N=10k: {us_10k:.2f}  (target <= {TARGET_US_AT_10K:g})  "
               f"{'met' if targets['us_per_agent_step_at_10k']['met'] else 'NOT met'}  "
               f"(CPU time: {by_n[10_000]['cpu_us_per_agent_step']:.2f})")
+        print(f"  the compiled kernel's target: <= {TARGET_US_COMPILED_AT_10K:g}  "
+              f"{'met' if targets['compiled_us_per_agent_step_at_10k']['met'] else 'NOT met'}")
     if ratio is not None:
         print(f"  t(100k)/t(10k) per step:    {ratio:.2f}  (target <= {TARGET_RATIO_100K_10K:g}, linear = 10)  "
               f"{'met' if targets['ratio_100k_10k']['met'] else 'NOT met'}")
