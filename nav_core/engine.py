@@ -581,11 +581,17 @@ class Simulation:
 
     # ------------------------------------------------------------------ checkpoints
     def checkpoint(self) -> dict[str, Any]:
-        """Copies of every mutable field, to undo a failed step or command with ``restore``."""
+        """Copies of every mutable field, to undo a failed step or command with ``restore``.
+
+        A read-only array is shared, not copied: it cannot change in place.  (``_directed_source`` is
+        the neighbour cache's candidate array, compared by identity; at 100k aircraft it is 4.8 MB
+        that a fork under the service's lock no longer copies.)"""
         saved: dict[str, Any] = {}
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, (World, np.ndarray, EncounterTable)):
+            if isinstance(value, np.ndarray) and not value.flags.writeable:
+                pass
+            elif isinstance(value, (World, np.ndarray, EncounterTable)):
                 value = value.copy()
             elif isinstance(value, (list, set, dict)):
                 value = copy.copy(value)
