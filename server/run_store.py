@@ -15,13 +15,16 @@ connection and thread.  SQLite lets one transaction at a time write a file, so i
 operator's command waited for its audit row behind whatever blob was being committed, and behind
 the write-ahead log being copied back into the file when that blob filled it; in two files the
 records are committed while a blob is.  Readers attach the bulk file, so every query sees the
-tables of both.  A run's scenario as loaded is a row of ``run_scenarios``, not a column of its
-``runs`` row: every step's events advance the run's ``last_t``, and SQLite writes an updated row
-whole, so with the scenario in it each of those commits wrote the scenario again (2 MB at 10k
-aircraft, 20 MB at 100k, where an audit row waited 0.6 s behind them).  A store of schema 1 (one
-file, the scenario in the run's row) is read as it is and moved when a writer opens it (the bulk
-tables copied to the second file, then dropped from the first and the scenarios moved out of the
-runs' rows: a crash in between leaves a store that reopens and finishes the move).
+tables of both.  Both files carry the store's random id (``store_id``, from its creation): a
+bulk file beside the wrong records file (a new store next to an old bulk file, two backups mixed)
+is refused, never read as that store's samples.  A run's scenario as loaded is a row of
+``run_scenarios``, not a column of its ``runs`` row: every step's events advance the run's
+``last_t``, and SQLite writes an updated row whole, so with the scenario in it each of those
+commits wrote the scenario again (2 MB at 10k aircraft, 20 MB at 100k, where an audit row waited
+0.6 s behind them).  A store of schema 1 (one file, the scenario in the run's row) is read as it
+is and moved when a writer opens it (the bulk tables copied to the second file, then dropped from
+the first and the scenarios moved out of the runs' rows: a crash in between leaves a store that
+reopens and finishes the move).
 
 Why the standard library's ``sqlite3`` and no ORM: nine tables in two files, a handful of fixed statements and one
 schema version in a ``meta`` row; an ORM or a migrations framework would add a dependency and a layer
@@ -70,6 +73,7 @@ import sqlite3
 import struct
 import threading
 import time
+import uuid
 import zlib
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -351,6 +355,25 @@ def check_bulk_contents(db: sqlite3.Connection, schema: str, path: Path, created
         raise StoreCorruptError(f"{path.name} is an SQLite file but not a run store's samples and checkpoints")
 
 
+def _meta_value(db: sqlite3.Connection, table: str, key: str) -> str | None:
+    """A value of a meta table (``schema.table``), or None if the table or the key is not there."""
+    try:
+        row = db.execute(f"SELECT value FROM {table} WHERE key = ?", (key,)).fetchone()
+    except sqlite3.OperationalError:
+        return None
+    return None if row is None else str(row[0])
+
+
+def check_pair(path: Path, store_id: str | None, bulk_id: str | None) -> None:
+    """StoreCorruptError if the bulk file beside ``path`` was made for another store: both files
+    carry the store's random id from its creation (a new store next to an old bulk file, or one file
+    of a pair restored from another backup, would mix two stores' runs)."""
+    if bulk_id is not None and bulk_id != store_id:
+        raise StoreCorruptError(f"run store {path.name}: {bulk_path(path).name} beside it belongs to another store "
+                                f"(store id {bulk_id}, this one's {store_id or 'none yet'}): refusing to open it; "
+                                "keep or move the two files together")
+
+
 def _missing_bulk(path: Path) -> StoreCorruptError:
     return StoreCorruptError(f"run store {path.name}: its samples and checkpoints file {bulk_path(path).name} "
                              "is missing: refusing to open it")
@@ -417,6 +440,9 @@ class RunReader:
                 self._bulk_uri = bulk.resolve().as_uri() + "?mode=ro"
                 with self._reading() as db:
                     check_bulk_contents(db, "bulk", bulk, created=False)
+                    store_id = _meta_value(db, "main.meta", "store_id")
+                    if store_id is not None:
+                        check_pair(self.path, store_id, _meta_value(db, "bulk.bulk_meta", "store_id"))
         except sqlite3.DatabaseError as error:
             raise StoreCorruptError(f"run store {self.path.name} cannot be read ({error}): refusing to open it") \
                 from None
@@ -622,6 +648,7 @@ class RunStore(RunReader):
         self.bulk_path = bulk_path(self.path)
         check_database_file(self.path)
         check_database_file(self.bulk_path)
+        created = [path for path in (self.path, self.bulk_path) if not path.exists()]
         self._db = _connect(self.path)
         self._bulk_db: sqlite3.Connection | None = None
         try:
@@ -638,6 +665,9 @@ class RunStore(RunReader):
             except sqlite3.DatabaseError as error:
                 raise StoreCorruptError(f"run store {self.bulk_path.name} cannot be read ({error}): refusing to "
                                         "open it") from None
+            store_id = None if version is None else _meta_value(self._db, "main.meta", "store_id")
+            bulk_id = _meta_value(self._bulk_db, "main.bulk_meta", "store_id")
+            check_pair(self.path, store_id, bulk_id)
             for db, path in ((self._db, self.path), (self._bulk_db, self.bulk_path)):
                 _use_wal(db, path)
                 db.execute("PRAGMA wal_autocheckpoint=0")     # the checkpointer thread does it
@@ -645,6 +675,9 @@ class RunStore(RunReader):
             for db in (self._db, self._bulk_db):
                 if db is not None:
                     db.close()
+            for path in created:            # a refused open leaves no new file behind
+                for suffix in ("", "-wal", "-shm"):
+                    Path(str(path) + suffix).unlink(missing_ok=True)
             raise
         self._bulk_db.executescript(_BULK_SCHEMA)
         self._bulk_db.execute("INSERT OR IGNORE INTO bulk_meta (key, value) VALUES ('schema_version', ?)",
@@ -655,6 +688,11 @@ class RunStore(RunReader):
         self._db.executescript(_SCHEMA)
         if version is None:
             self._db.execute("INSERT INTO meta (key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+        if store_id is None:            # this file first: a crash between the two leaves a pair that reopens
+            store_id = uuid.uuid4().hex
+            self._db.execute("INSERT INTO meta (key, value) VALUES ('store_id', ?)", (store_id,))
+        if bulk_id is None:
+            self._bulk_db.execute("INSERT INTO bulk_meta (key, value) VALUES ('store_id', ?)", (store_id,))
         self._next_run_id = 1 + self._db.execute("SELECT COALESCE(MAX(id), 0) FROM runs").fetchone()[0]
         self._next_command_id = 1 + self._db.execute("SELECT COALESCE(MAX(id), 0) FROM commands").fetchone()[0]
 

@@ -386,6 +386,27 @@ def test_a_schema_1_store_is_read_as_it_is_and_moved_to_two_files_by_a_writer(tm
     assert reader.latest_run().name == "old" and reader.latest_run().last_t == 2.0
 
 
+def test_a_bulk_file_of_another_store_is_refused(tmp_path: Path) -> None:
+    """The two files carry the store's id: one file of a pair next to another store's (a restore from
+    two backups), or a new store next to an old bulk file, would mix two stores' runs."""
+    first, second = tmp_path / "a" / "runs.sqlite", tmp_path / "b" / "runs.sqlite"
+    for path, t in ((first, 1.0), (second, 2.0)):
+        with RunStore(path) as store:
+            add_sample(store, store.start_run("r", {}, "api"), t, [("A1", 1.0, 2.0, 0.5, 3.0, 1, 0, 0)])
+    saved = bulk_path(first).read_bytes()
+    bulk_path(first).write_bytes(bulk_path(second).read_bytes())
+    for opener in (RunStore, RunReader):
+        with pytest.raises(StoreCorruptError, match="runs-bulk.sqlite beside it belongs to another store"):
+            opener(first)
+    bulk_path(first).write_bytes(saved)
+    assert RunReader(first).trajectories(1)["t"].tolist() == [1.0]       # the pair, together again
+    for suffix in ("", "-wal", "-shm"):
+        Path(str(second) + suffix).unlink(missing_ok=True)
+    for _ in range(2):                              # a new store next to an old bulk file, every time
+        with pytest.raises(StoreCorruptError, match="belongs to another store"):
+            RunStore(second)
+
+
 def test_a_store_without_its_bulk_file_or_with_a_damaged_one_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "runs.sqlite"
     with RunStore(path) as store:
