@@ -37,9 +37,9 @@ import math
 import threading
 import time
 import traceback
-from dataclasses import replace
 from collections import deque
 from contextvars import ContextVar
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 
